@@ -1,0 +1,17 @@
+# The two commands of the README, and the pieces they are made of.
+.PHONY: setup demo test lint bench
+
+setup:
+	./scripts/setup.sh
+
+demo: setup
+	.venv/bin/unic record --preset demo --out demo-out/recording --overwrite
+
+lint:
+	.venv/bin/ruff check .
+
+test: setup lint
+	.venv/bin/python -m pytest -q
+
+bench: setup
+	.venv/bin/python -m bench.record_speed --presets tiny demo bench paper

@@ -1,0 +1,133 @@
+"""The contact annotation sidecar: what a person clicks in the 3-D view after recording.
+
+``<stem>.contacts.json`` lies beside ``<stem>.mcap``. Points are in the point cloud's own frame
+(the camera optical frame), in metres. With a static camera the contact is annotated once per
+episode (``mode = "static"``, ``points``); with a moving camera once per frame (``mode =
+"per_frame"``, ``frames``, each keyed by the header stamp of the point cloud it was clicked on).
+``N = 0`` points means no contact. The labels (object, object set, contact kind and surface) are
+set by the annotator; the simulated rig fills every field from its exact ground truth.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from record.contract import (
+    ANNOTATION_FORMAT,
+    ANNOTATION_SUFFIX,
+    CONTACT_KINDS,
+    CONTACT_SURFACES,
+    OBJECT_SETS,
+    stream,
+)
+from store.atomic import write_text_atomic
+from store.errors import DataError
+
+__all__ = ["ContactAnnotation", "read_annotation", "sidecar_path", "write_annotation"]
+
+
+@dataclass
+class ContactAnnotation:
+    """Annotated contact points of one episode, in the camera frame (metres)."""
+
+    episode_id: str
+    object: str
+    object_set: str
+    contact_kind: str
+    contact_surface: str
+    points: np.ndarray | None = None  # (N, 3) float, static mode
+    frames: dict[int, np.ndarray] = field(default_factory=dict)  # stamp ns -> (N, 3), per frame
+    recording: str = ""
+    annotator: str = "unknown"
+    frame_id: str = stream("points").frame_id
+
+    @property
+    def mode(self) -> str:
+        """``"static"`` (one set per episode) or ``"per_frame"``."""
+        return "static" if self.points is not None else "per_frame"
+
+    def points_at(self, stamp_ns: int) -> np.ndarray | None:
+        """The annotated points that apply to the cloud stamped ``stamp_ns``, (N, 3)."""
+        return self.points if self.points is not None else self.frames.get(stamp_ns)
+
+
+def sidecar_path(recording: str | Path) -> Path:
+    """Sidecar of a recording file ``x.mcap`` or rosbag2 folder ``x/``: ``x.contacts.json``."""
+    recording = Path(recording)
+    stem = recording.name.removesuffix(".mcap")
+    return recording.with_name(stem + ANNOTATION_SUFFIX)
+
+
+def write_annotation(path: str | Path, ann: ContactAnnotation) -> None:
+    """Write ``ann`` as a sidecar JSON file, atomically."""
+    doc: dict[str, object] = {
+        "format": ANNOTATION_FORMAT,
+        "episode_id": ann.episode_id,
+        "recording": ann.recording,
+        "frame_id": ann.frame_id,
+        "unit": "m",
+        "annotator": ann.annotator,
+        "object": ann.object,
+        "object_set": ann.object_set,
+        "contact_kind": ann.contact_kind,
+        "contact_surface": ann.contact_surface,
+        "mode": ann.mode,
+    }
+    if ann.points is not None:
+        doc["points"] = _round(ann.points)
+    else:
+        doc["frames"] = [{"stamp_ns": int(s), "points": _round(p)} for s, p in ann.frames.items()]
+    write_text_atomic(path, json.dumps(doc, indent=1) + "\n")
+
+
+def read_annotation(path: str | Path) -> ContactAnnotation:
+    """Read and validate a sidecar; any defect is a one-line :class:`DataError` naming it."""
+    path = Path(path)
+    try:
+        doc = json.loads(path.read_text())
+        if doc.get("format") != ANNOTATION_FORMAT:
+            raise ValueError(f"format is {doc.get('format')!r}, expected {ANNOTATION_FORMAT!r}")
+        if doc.get("unit", "m") != "m":
+            raise ValueError(f"unit is {doc['unit']!r}, expected 'm'")
+        for key, allowed in (("object_set", OBJECT_SETS), ("contact_kind", CONTACT_KINDS),
+                             ("contact_surface", CONTACT_SURFACES)):
+            if doc[key] not in allowed:
+                raise ValueError(f"{key} {doc[key]!r} is not one of {allowed}")
+        ann = ContactAnnotation(
+            episode_id=str(doc["episode_id"]), object=str(doc["object"]),
+            object_set=doc["object_set"], contact_kind=doc["contact_kind"],
+            contact_surface=doc["contact_surface"], recording=str(doc.get("recording", "")),
+            annotator=str(doc.get("annotator", "unknown")),
+            frame_id=str(doc.get("frame_id", stream("points").frame_id)),
+        )
+        if doc["mode"] == "static":
+            ann.points = _points(doc["points"])
+        elif doc["mode"] == "per_frame":
+            ann.frames = {int(f["stamp_ns"]): _points(f["points"]) for f in doc["frames"]}
+        else:
+            raise ValueError(f"mode {doc['mode']!r} is neither 'static' nor 'per_frame'")
+    except FileNotFoundError:
+        raise DataError(f"{path}: annotation file not found") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise DataError(f"{path}: not valid JSON ({exc})") from None
+    except KeyError as exc:
+        raise DataError(f"{path}: annotation lacks the field {exc}") from None
+    except (TypeError, ValueError) as exc:
+        raise DataError(f"{path}: {exc}") from None
+    return ann
+
+
+def _points(value: object) -> np.ndarray:
+    pts = np.asarray(value, dtype=np.float64).reshape(-1, 3)
+    if not np.isfinite(pts).all():
+        raise ValueError("annotated points contain NaN or infinite values")
+    return pts
+
+
+def _round(points: np.ndarray) -> list[list[float]]:
+    # Sub-micrometre digits are noise; rounding keeps the files small and diffable.
+    return np.round(np.asarray(points, dtype=np.float64).reshape(-1, 3), 6).tolist()

@@ -1,0 +1,137 @@
+"""The recording contract: what a rig writes and what ingest expects by default.
+
+One MCAP file per episode, ROS 2 profile, CDR message encoding, ``ros2msg`` schemas carrying the
+full message definition. Every stream is stamped by its own sensor clock (``header.stamp``); the
+MCAP log time is when the recorder received the message. Everything here is imported by both the
+simulated rig (:mod:`record.sim`) and :mod:`ingest`; nothing else defines these constants.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, fields
+from typing import Literal
+
+__all__ = [
+    "ANNOTATION_FORMAT",
+    "ANNOTATION_SUFFIX",
+    "CONTACT_KINDS",
+    "CONTACT_SURFACES",
+    "EPISODE_METADATA",
+    "MESSAGE_ENCODING",
+    "NOMINAL_RATE_HZ",
+    "OBJECT_SETS",
+    "PROFILE",
+    "SCHEMA_ENCODING",
+    "STREAMS",
+    "TACTILE_ENCODING",
+    "TACTILE_GRID",
+    "EpisodeInfo",
+    "Stream",
+    "stream",
+]
+
+PROFILE = "ros2"
+MESSAGE_ENCODING = "cdr"
+SCHEMA_ENCODING = "ros2msg"
+
+NOMINAL_RATE_HZ = 10.0
+"""Every stream is published at this nominal rate."""
+
+TACTILE_GRID = (7, 9)
+"""Marker grid of one GelSight-Mini-like finger: (rows = image height, columns = image width)."""
+
+TACTILE_ENCODING = "32FC2"
+"""Tactile images: one pixel per marker, two float32 channels (dx, dy) in millimetres."""
+
+EPISODE_METADATA = "unic.episode"
+"""Name of the MCAP Metadata record that carries :class:`EpisodeInfo`."""
+
+ANNOTATION_SUFFIX = ".contacts.json"
+"""Sidecar annotation file of ``<stem>.mcap`` (or of a rosbag2 folder ``<stem>/``)."""
+
+ANNOTATION_FORMAT = "unic.contact-annotation/1"
+
+ContactKind = Literal["none", "point", "line", "patch", "chain"]
+ContactSurface = Literal["none", "table", "object"]
+ObjectSet = Literal["seen", "unseen"]
+CONTACT_KINDS: tuple[str, ...] = ("none", "point", "line", "patch", "chain")
+CONTACT_SURFACES: tuple[str, ...] = ("none", "table", "object")
+OBJECT_SETS: tuple[str, ...] = ("seen", "unseen")
+
+Role = Literal["points", "ee_pose", "wrench", "tactile_left", "tactile_right"]
+
+
+@dataclass(frozen=True)
+class Stream:
+    """One recorded stream: its role, default topic, ROS 2 type, frame and units."""
+
+    role: Role
+    topic: str
+    msgtype: str
+    frame_id: str
+    unit: str
+
+
+STREAMS: tuple[Stream, ...] = (
+    Stream("points", "/camera/depth/points", "sensor_msgs/msg/PointCloud2",
+           "camera_depth_optical_frame", "m; optical frame: x right, y down, z forward"),
+    Stream("ee_pose", "/robot/ee_pose", "geometry_msgs/msg/PoseStamped",
+           "base_link", "m; orientation quaternion (x, y, z, w)"),
+    Stream("wrench", "/ft/wrench", "geometry_msgs/msg/WrenchStamped",
+           "ft_sensor", "N and N*m, wrench the tool exerts on the sensor"),
+    Stream("tactile_left", "/tactile/left/markers", "sensor_msgs/msg/Image",
+           "tactile_left", f"mm marker displacement (dx, dy), {TACTILE_ENCODING}"),
+    Stream("tactile_right", "/tactile/right/markers", "sensor_msgs/msg/Image",
+           "tactile_right", f"mm marker displacement (dx, dy), {TACTILE_ENCODING}"),
+)
+
+
+def stream(role: str) -> Stream:
+    """The contract entry of ``role``."""
+    for s in STREAMS:
+        if s.role == role:
+            return s
+    raise KeyError(f"unknown stream role {role!r}; roles are {[s.role for s in STREAMS]}")
+
+
+@dataclass(frozen=True)
+class EpisodeInfo:
+    """Episode facts written as the ``unic.episode`` MCAP Metadata record.
+
+    ``contact_surface`` says what the grasped object touches: the table (the paper's single
+    contact subset when ``contact_kind`` is point, line or patch), another object, or nothing.
+    """
+
+    episode_id: str
+    object: str
+    object_set: ObjectSet
+    contact_kind: ContactKind
+    contact_surface: ContactSurface
+    rig: Literal["sim", "real"]
+    seed: int
+    camera: Literal["static", "moving"] = "static"
+
+    def to_metadata(self) -> dict[str, str]:
+        """The string-to-string mapping an MCAP Metadata record holds."""
+        return {k: json.dumps(v) if isinstance(v, int) else str(v) for k, v in asdict(self).items()}
+
+    @classmethod
+    def from_metadata(cls, data: dict[str, str]) -> EpisodeInfo:
+        """Inverse of :meth:`to_metadata`; raises ``KeyError`` or ``ValueError`` on bad records."""
+        names = {f.name for f in fields(cls)}
+        values: dict[str, object] = {k: v for k, v in data.items() if k in names}
+        values["seed"] = int(data["seed"])
+        info = cls(**values)  # type: ignore[arg-type]
+        info.validate()
+        return info
+
+    def validate(self) -> None:
+        """Raise ``ValueError`` when a field is outside the contract's vocabulary."""
+        checks = (("object_set", OBJECT_SETS), ("contact_kind", CONTACT_KINDS),
+                  ("contact_surface", CONTACT_SURFACES))
+        for name, allowed in checks:
+            if getattr(self, name) not in allowed:
+                raise ValueError(f"{name} {getattr(self, name)!r} is not one of {allowed}")
+        if (self.contact_kind == "none") != (self.contact_surface == "none"):
+            raise ValueError("contact_kind and contact_surface disagree on contact")

@@ -1,0 +1,145 @@
+"""Configuration of the simulated rig: dataset size and mix, sensor timing, camera, physics.
+
+Defaults are the ``paper``-like rig; presets under ``configs/record/`` override them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from record.contract import NOMINAL_RATE_HZ
+from record.sim.physics import TactileParams
+
+__all__ = ["CameraConfig", "DatasetConfig", "MixConfig", "PhysicsConfig", "RigConfig",
+           "TimingConfig"]
+
+SCENARIOS = ("table", "object", "chain", "hover", "free")
+
+
+def _range(name: str, lo: float, hi: float, minimum: float = 0.0) -> None:
+    if not minimum <= lo <= hi:
+        raise ValueError(f"{name} must be an increasing range >= {minimum}, got [{lo}, {hi}]")
+
+
+@dataclass(frozen=True)
+class MixConfig:
+    """Share of each episode scenario (normalised to sum to one).
+
+    ``table``: the object touches the table with a corner, edge or face (the single contact
+    subset); ``object``: it presses on the top or side of another object; ``chain``: it pushes a
+    movable object against a fixed one; ``hover``: it stays a few millimetres above a surface;
+    ``free``: it moves through free space.
+    """
+
+    table: float = 0.44
+    object: float = 0.30
+    chain: float = 0.16
+    hover: float = 0.06
+    free: float = 0.04
+
+    def __post_init__(self) -> None:
+        shares = [getattr(self, s) for s in SCENARIOS]
+        if min(shares) < 0 or sum(shares) <= 0:
+            raise ValueError("mix shares must be non-negative and not all zero")
+
+
+@dataclass(frozen=True)
+class DatasetConfig:
+    """How many episodes of which length; episodes per object set."""
+
+    seen_episodes: int = 1500
+    unseen_episodes: int = 150
+    frames: tuple[int, int] = (15, 30)
+    moving_camera_share: float = 0.2
+    mix: MixConfig = field(default_factory=MixConfig)
+
+    def __post_init__(self) -> None:
+        if self.seen_episodes < 1 or self.unseen_episodes < 0:
+            raise ValueError("seen_episodes must be >= 1 and unseen_episodes >= 0")
+        _range("frames", *self.frames, minimum=2)
+        if not 0.0 <= self.moving_camera_share <= 1.0:
+            raise ValueError("moving_camera_share must lie in [0, 1]")
+
+
+@dataclass(frozen=True)
+class TimingConfig:
+    """Sensor clocks: rate, per-stream phase and clock offset, jitter, latency, drops."""
+
+    rate_hz: float = NOMINAL_RATE_HZ
+    jitter_ms: float = 1.5
+    clock_offset_ms: float = 4.0
+    phase_ms: float = 30.0
+    latency_ms: tuple[float, float] = (1.0, 5.0)
+    cloud_latency_ms: tuple[float, float] = (20.0, 40.0)
+    drop_prob: float = 0.01
+
+    def __post_init__(self) -> None:
+        if self.rate_hz <= 0:
+            raise ValueError("rate_hz must be positive")
+        _range("latency_ms", *self.latency_ms)
+        _range("cloud_latency_ms", *self.cloud_latency_ms)
+        if not 0.0 <= self.drop_prob < 0.5:
+            raise ValueError("drop_prob must lie in [0, 0.5)")
+
+
+@dataclass(frozen=True)
+class CameraConfig:
+    """A D435-like depth camera, its noise and where it is placed (metres, degrees)."""
+
+    width: int = 212
+    height: int = 120
+    hfov_deg: float = 87.0
+    noise_coeff: float = 0.006  # depth noise std = noise_coeff * z^2, 1/m
+    depth_unit: float = 0.001  # quantisation step of the depth image
+    range: tuple[float, float] = (0.1, 1.0)  # driver-side clip
+    edge_threshold: float = 0.015  # depth jump that counts as an edge
+    edge_dropout: float = 0.6
+    random_dropout: float = 0.003
+    distance: tuple[float, float] = (0.35, 0.6)
+    elevation_deg: tuple[float, float] = (25.0, 65.0)
+    orbit_speed_deg: tuple[float, float] = (5.0, 15.0)  # per second, moving cameras
+
+    def __post_init__(self) -> None:
+        if self.width < 8 or self.height < 8:
+            raise ValueError("camera width and height must be at least 8 pixels")
+        if not 10.0 < self.hfov_deg < 170.0:
+            raise ValueError("hfov_deg must lie in (10, 170)")
+        _range("range", *self.range)
+        _range("distance", *self.distance, minimum=0.05)
+        _range("elevation_deg", *self.elevation_deg)
+
+
+@dataclass(frozen=True)
+class PhysicsConfig:
+    """Loads, friction, grasp, force-torque sensor and gel parameters (SI units)."""
+
+    normal_force: tuple[float, float] = (1.0, 15.0)
+    friction: tuple[float, float] = (0.3, 0.8)
+    friction_use: float = 0.7  # tangential load as a share of the Coulomb limit, at most
+    grip_force: tuple[float, float] = (10.0, 25.0)
+    force_noise: float = 0.05
+    torque_noise: float = 0.003
+    force_bias: float = 0.2
+    torque_bias: float = 0.01
+    hover_gap_mm: tuple[float, float] = (1.0, 6.0)
+    yaw_deg: float = 20.0  # rotation about the contact normal (point contacts)
+    tilt_deg: float = 8.0  # rocking about a corner (point) or an edge (line)
+    tactile: TactileParams = field(default_factory=TactileParams)
+
+    def __post_init__(self) -> None:
+        _range("normal_force", *self.normal_force, minimum=0.1)
+        _range("friction", *self.friction)
+        _range("grip_force", *self.grip_force, minimum=1.0)
+        _range("hover_gap_mm", *self.hover_gap_mm, minimum=0.1)
+        if not 0.0 <= self.friction_use < 1.0:
+            raise ValueError("friction_use must lie in [0, 1): contacts stick")
+
+
+@dataclass(frozen=True)
+class RigConfig:
+    """Everything the simulated rig needs (what is recorded, not how fast)."""
+
+    dataset: DatasetConfig = field(default_factory=DatasetConfig)
+    timing: TimingConfig = field(default_factory=TimingConfig)
+    camera: CameraConfig = field(default_factory=CameraConfig)
+    physics: PhysicsConfig = field(default_factory=PhysicsConfig)

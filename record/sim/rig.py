@@ -1,0 +1,234 @@
+"""The simulated rig: plans a dataset, simulates each episode's sensors, writes MCAP.
+
+Each sensor samples the quasi-static world at its own times (nominal rate, a per-stream phase,
+jitter) and stamps messages with its own clock (a per-episode offset); the recorder receives
+them after a latency, which is the MCAP log time; a few messages are lost. The annotation
+sidecar is written from the exact ground truth, in the annotation tool's format.
+"""
+
+from __future__ import annotations
+
+import zlib
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from record.annotation import ContactAnnotation
+from record.contract import STREAMS, EpisodeInfo, stream
+from record.sim.camera import DepthCamera, look_at
+from record.sim.config import SCENARIOS, RigConfig
+from record.sim.objects import GRASPED, Gripper
+from record.sim.physics import marker_field, object_wrench, pad_loads, sensor_wrench
+from record.sim.scene import TABLE, Scenario, build_scenario
+from record.writer import image_32fc2, pointcloud2, pose_stamped, wrench_stamped
+
+__all__ = ["CameraPath", "Episode", "EpisodeSpec", "Message", "SensorModel", "episode_crc",
+           "plan_episodes", "simulate_episode"]
+
+EPOCH_NS = 1_767_225_600 * 1_000_000_000  # 2026-01-01T00:00:00Z: recordings start here
+BASE_ORIGIN = np.array([-0.45, 0.0, 0.0])
+"""Robot base in the world (table) frame; the base frame is the world frame shifted."""
+
+
+@dataclass(frozen=True)
+class EpisodeSpec:
+    """What to simulate for one episode; ``seed`` alone reproduces it."""
+
+    episode_id: str
+    index: int
+    object_set: str
+    object: str
+    scenario: str
+    frames: int
+    moving_camera: bool
+    seed: int
+
+
+@dataclass(frozen=True)
+class Message:
+    """One recorded message: stream role, receive time (ns) and its ROS 2 content."""
+
+    role: str
+    log_ns: int
+    content: dict
+
+
+@dataclass
+class Episode:
+    """A simulated episode: its facts, messages in receive order, the annotation, and the
+    world and sensors that produced them (for tests and replays)."""
+
+    info: EpisodeInfo
+    messages: list[Message]
+    annotation: ContactAnnotation
+    scenario: Scenario
+    sensors: SensorModel
+
+
+def _allocate(total: int, shares: list[float]) -> list[int]:
+    """Largest-remainder split of ``total`` into integer counts proportional to ``shares``."""
+    raw = np.array(shares) / sum(shares) * total
+    counts = np.floor(raw).astype(int)
+    for i in np.argsort(counts - raw)[: total - counts.sum()]:
+        counts[i] += 1
+    return counts.tolist()
+
+
+def plan_episodes(cfg: RigConfig, seed: int) -> list[EpisodeSpec]:
+    """The dataset's episodes: objects balanced per set, scenarios in the configured mix."""
+    ds = cfg.dataset
+    specs = []
+    for set_index, (object_set, count) in enumerate(
+            (("seen", ds.seen_episodes), ("unseen", ds.unseen_episodes))):
+        rng = np.random.default_rng([seed, set_index])
+        objects = [n for n, (s, _, _) in GRASPED.items() if s == object_set]
+        shares = [getattr(ds.mix, s) for s in SCENARIOS]
+        scenarios = np.repeat(SCENARIOS, _allocate(count, shares))
+        rng.shuffle(scenarios)
+        order = rng.permutation(count)  # objects round-robin, in a shuffled episode order
+        for i in range(count):
+            specs.append(EpisodeSpec(
+                episode_id=f"{object_set}-{i:05d}", index=i, object_set=object_set,
+                object=objects[order[i] % len(objects)], scenario=str(scenarios[i]),
+                frames=int(rng.integers(ds.frames[0], ds.frames[1] + 1)),
+                moving_camera=bool(rng.random() < ds.moving_camera_share),
+                seed=int(np.random.SeedSequence([seed, set_index, i]).generate_state(1)[0]),
+            ))
+    return specs
+
+
+class CameraPath:
+    """Where the camera is at time t: a fixed or slowly orbiting viewpoint on the target."""
+
+    def __init__(self, scen: Scenario, cfg: RigConfig, moving: bool, rng: np.random.Generator):
+        c = cfg.camera
+        self.target = scen.target + np.array([*rng.normal(0, 0.015, 2), 0.0])
+        self.distance = rng.uniform(*c.distance)
+        self.elevation = np.deg2rad(rng.uniform(*c.elevation_deg))
+        self.azimuth = rng.uniform(0, 2 * np.pi)
+        speed = np.deg2rad(rng.uniform(*c.orbit_speed_deg)) * rng.choice([-1.0, 1.0])
+        self.speed = speed if moving else 0.0
+
+    def pose(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """(rotation optical -> world, centre) at time ``t``."""
+        az, el = self.azimuth + self.speed * t, self.elevation
+        eye = self.target + self.distance * np.array(
+            [np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
+        return look_at(eye, self.target), eye
+
+
+def _meshes(scen: Scenario, rot: np.ndarray, pos: np.ndarray) -> list:
+    """World triangle meshes of table, environment, object and gripper for one tool pose."""
+    g_rot, g_pos = scen.tool_frame(rot, pos)
+    out = [(TABLE.to_world(TABLE.body.mesh[0]), TABLE.body.mesh[1])]
+    out += [(e.to_world(e.body.mesh[0]), e.body.mesh[1]) for e in scen.env]
+    verts, tris = scen.obj.mesh
+    out.append((verts @ rot.T + pos, tris))
+    out += [(p.vertices @ g_rot.T + g_pos, p.triangles) for p in scen.tool_parts()]
+    return out
+
+
+class SensorModel:
+    """Turns the world state at a time into each stream's message content."""
+
+    def __init__(self, scen: Scenario, cfg: RigConfig, camera: CameraPath,
+                 rng: np.random.Generator):
+        self.scen, self.cfg, self.camera, self.rng = scen, cfg, camera, rng
+        self.depth_camera = DepthCamera(cfg.camera)
+        ph = cfg.physics
+        self.force_bias = rng.normal(0, ph.force_bias, 3)
+        self.torque_bias = rng.normal(0, ph.torque_bias, 3)
+
+    def measure(self, role: str, t: float, stamp: int) -> dict:
+        """The message of stream ``role`` sampled at ``t`` (s) and stamped ``stamp`` (ns)."""
+        scen, ph = self.scen, self.cfg.physics
+        st = scen.state(t)
+        g_rot, g_pos = scen.tool_frame(st.rot, st.pos)
+        frame = stream(role).frame_id
+        if role == "points":
+            cam_rot, eye = self.camera.pose(t)
+            depth = self.depth_camera.depth(_meshes(scen, st.rot, st.pos), cam_rot, eye)
+            return pointcloud2(stamp, frame, self.depth_camera.cloud(depth, self.rng))
+        if role == "ee_pose":
+            quat = Rotation.from_matrix(g_rot).as_quat()  # (x, y, z, w)
+            return pose_stamped(stamp, frame, g_pos - BASE_ORIGIN, quat)
+        obj_com = st.rot @ scen.obj.com + st.pos
+        if role == "wrench":
+            sensor_pos = g_pos + g_rot @ np.array([0.0, 0.0, -Gripper.sensor_offset])
+            force, torque = sensor_wrench(
+                st.points, st.forces, st.twist, np.array([scen.obj.mass, Gripper.mass]),
+                np.stack([obj_com, g_pos + g_rot @ Gripper.com]), sensor_pos, g_rot)
+            force = force + self.force_bias + self.rng.normal(0, ph.force_noise, 3)
+            torque = torque + self.torque_bias + self.rng.normal(0, ph.torque_noise, 3)
+            return wrench_stamped(stamp, frame, force, torque)
+        force, torque = object_wrench(st.points, st.forces, st.twist, scen.obj.mass, obj_com,
+                                      g_pos)
+        loads = pad_loads(g_rot.T @ force, g_rot.T @ torque, scen.grasp.grip,
+                          scen.grasp.opening)
+        pad = "left" if role == "tactile_left" else "right"
+        centre = scen.grasp.pad_center * (np.array([1.0, 1.0]) if pad == "left"
+                                          else np.array([-1.0, 1.0]))
+        field = marker_field(loads[pad], centre, scen.grasp.spread, ph.tactile, self.rng)
+        return image_32fc2(stamp, frame, field)
+
+
+def simulate_episode(spec: EpisodeSpec, cfg: RigConfig) -> Episode:
+    """Simulate one episode: every stream's messages and the annotation sidecar content."""
+    rng = np.random.default_rng(spec.seed)
+    timing = cfg.timing
+    period = 1.0 / timing.rate_hz
+    duration = spec.frames * period
+    scen = build_scenario(spec.scenario, spec.object, spec.object_set, cfg.physics, duration,
+                          rng)
+    camera = CameraPath(scen, cfg, spec.moving_camera, rng)
+    sensors = SensorModel(scen, cfg, camera, rng)
+    start = EPOCH_NS + spec.index * 60_000_000_000 + int(rng.integers(0, 10**9))
+    messages: list[Message] = []
+    cloud_times: dict[int, float] = {}
+    for s in STREAMS:
+        offset = rng.uniform(-1, 1) * timing.clock_offset_ms * 1e-3
+        phase = 0.0 if s.role == "points" else rng.uniform(-1, 1) * timing.phase_ms * 1e-3
+        latency = timing.cloud_latency_ms if s.role == "points" else timing.latency_ms
+        for k in range(spec.frames):
+            t = max(k * period + phase + rng.normal(0, timing.jitter_ms * 1e-3), 0.0)
+            if rng.random() < timing.drop_prob:
+                continue
+            stamp = start + round((t + offset) * 1e9)
+            content = sensors.measure(s.role, t, stamp)
+            log = start + round((t + rng.uniform(*latency) * 1e-3) * 1e9)
+            messages.append(Message(s.role, log, content))
+            if s.role == "points":
+                cloud_times[stamp] = t
+    messages.sort(key=lambda m: m.log_ns)
+    info = EpisodeInfo(spec.episode_id, spec.object, spec.object_set, scen.kind,
+                       scen.surface_kind, "sim", spec.seed,
+                       "moving" if spec.moving_camera else "static")
+    return Episode(info, messages, _annotation(spec, info, scen, camera, cloud_times), scen,
+                   sensors)
+
+
+def _annotation(spec: EpisodeSpec, info: EpisodeInfo, scen: Scenario, camera: CameraPath,
+                cloud_times: dict[int, float]) -> ContactAnnotation:
+    """The contact points in the camera frame: once (static camera) or per cloud (moving)."""
+
+    def in_camera(t: float) -> np.ndarray:
+        rot, eye = camera.pose(t)
+        return (scen.annotation - eye) @ rot
+
+    ann = ContactAnnotation(info.episode_id, info.object, info.object_set, info.contact_kind,
+                            info.contact_surface, recording=f"{spec.episode_id}.mcap",
+                            annotator="unic-sim-rig (exact ground truth)")
+    if spec.moving_camera:
+        ann.frames = {stamp: in_camera(t) for stamp, t in cloud_times.items()}
+    else:
+        ann.points = in_camera(0.0)
+    return ann
+
+
+def episode_crc(episode: Episode) -> int:
+    """A checksum of the decoded content (for determinism checks)."""
+    crc = 0
+    for m in episode.messages:
+        crc = zlib.crc32(repr((m.role, m.log_ns, m.content)).encode(), crc)
+    return crc

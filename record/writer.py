@@ -1,0 +1,139 @@
+"""Write one episode as a ROS 2 MCAP file, the way a real rig's recorder would.
+
+Schemas are ``ros2msg`` texts generated from the rosbags type store, so nested definitions
+(``std_msgs/Header``, ``builtin_interfaces/Time``, ...) are included and Foxglove, Rerun and
+rosbags decode the file without ROS installed. Chunks are Zstd-compressed. The file is written
+under a temporary name and renamed on :meth:`EpisodeWriter.close`, so an interrupted recording
+never leaves a partial ``.mcap`` behind.
+"""
+
+from __future__ import annotations
+
+import functools
+import os
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from mcap.writer import CompressionType
+from mcap_ros2.writer import Writer as Ros2Writer
+from rosbags.typesys import Stores, get_typestore
+
+from record.contract import EPISODE_METADATA, STREAMS, TACTILE_ENCODING, EpisodeInfo
+from store.atomic import temp_sibling
+
+__all__ = [
+    "EpisodeWriter",
+    "image_32fc2",
+    "msgdef",
+    "pointcloud2",
+    "pose_stamped",
+    "wrench_stamped",
+]
+
+POINTFIELD_FLOAT32 = 7
+
+
+@functools.cache
+def msgdef(msgtype: str) -> str:
+    """Full ``ros2msg`` definition text of ``msgtype``, nested types included."""
+    text, _ = get_typestore(Stores.ROS2_HUMBLE).generate_msgdef(msgtype, ros_version=2)
+    return text
+
+
+def _header(stamp_ns: int, frame_id: str) -> dict[str, Any]:
+    sec, nanosec = divmod(int(stamp_ns), 1_000_000_000)
+    return {"stamp": {"sec": sec, "nanosec": nanosec}, "frame_id": frame_id}
+
+
+def pointcloud2(stamp_ns: int, frame_id: str, xyz: np.ndarray) -> dict[str, Any]:
+    """An unorganised ``sensor_msgs/PointCloud2`` of float32 x, y, z (metres), (N, 3)."""
+    xyz = np.ascontiguousarray(xyz, dtype="<f4")
+    n = len(xyz)
+    fields = [{"name": c, "offset": 4 * i, "datatype": POINTFIELD_FLOAT32, "count": 1}
+              for i, c in enumerate("xyz")]
+    return {"header": _header(stamp_ns, frame_id), "height": 1, "width": n, "fields": fields,
+            "is_bigendian": False, "point_step": 12, "row_step": 12 * n,
+            "data": xyz.tobytes(), "is_dense": True}
+
+
+def pose_stamped(stamp_ns: int, frame_id: str, position: np.ndarray,
+                 quat_xyzw: np.ndarray) -> dict[str, Any]:
+    """A ``geometry_msgs/PoseStamped``: position in metres, orientation (x, y, z, w)."""
+    p, q = (float(v) for v in position), (float(v) for v in quat_xyzw)
+    return {"header": _header(stamp_ns, frame_id),
+            "pose": {"position": dict(zip("xyz", p, strict=True)),
+                     "orientation": dict(zip("xyzw", q, strict=True))}}
+
+
+def wrench_stamped(stamp_ns: int, frame_id: str, force: np.ndarray,
+                   torque: np.ndarray) -> dict[str, Any]:
+    """A ``geometry_msgs/WrenchStamped``: force in N, torque in N*m."""
+    f, t = (float(v) for v in force), (float(v) for v in torque)
+    return {"header": _header(stamp_ns, frame_id),
+            "wrench": {"force": dict(zip("xyz", f, strict=True)),
+                       "torque": dict(zip("xyz", t, strict=True))}}
+
+
+def image_32fc2(stamp_ns: int, frame_id: str, markers: np.ndarray) -> dict[str, Any]:
+    """A ``sensor_msgs/Image`` with encoding ``32FC2``: marker displacement (H, W, 2) in mm."""
+    markers = np.ascontiguousarray(markers, dtype="<f4")
+    h, w, c = markers.shape
+    if c != 2:
+        raise ValueError(f"marker field must be (H, W, 2), got {markers.shape}")
+    return {"header": _header(stamp_ns, frame_id), "height": h, "width": w,
+            "encoding": TACTILE_ENCODING, "is_bigendian": 0, "step": w * 8,
+            "data": markers.tobytes()}
+
+
+class EpisodeWriter:
+    """Write one episode's messages to ``path`` (a ``.mcap`` file), atomically.
+
+    ``topics`` maps stream roles to topic names (defaults: the recording contract). Messages
+    should be written in log-time order, as a recorder receives them.
+    """
+
+    def __init__(self, path: str | Path, info: EpisodeInfo,
+                 topics: Mapping[str, str] | None = None, chunk_size: int = 4 << 20):
+        self.path = Path(path)
+        self._tmp = temp_sibling(self.path)
+        self._file = self._tmp.open("wb")
+        self._writer = Ros2Writer(self._file, chunk_size=chunk_size,
+                                  compression=CompressionType.ZSTD)
+        topics = dict(topics or {})
+        self._topics = {s.role: topics.get(s.role, s.topic) for s in STREAMS}
+        self._schemas = {s.role: self._writer.register_msgdef(s.msgtype, msgdef(s.msgtype))
+                         for s in STREAMS}
+        self._writer.add_metadata(EPISODE_METADATA, info.to_metadata())
+
+    def write(self, role: str, message: dict[str, Any], log_ns: int) -> None:
+        """Write one message of stream ``role``, received by the recorder at ``log_ns``."""
+        stamp = message["header"]["stamp"]
+        self._writer.write_message(
+            self._topics[role], self._schemas[role], message, log_time=int(log_ns),
+            publish_time=stamp["sec"] * 1_000_000_000 + stamp["nanosec"],
+        )
+
+    def close(self) -> None:
+        """Finish the MCAP summary and publish the file under its final name."""
+        self._writer.finish()
+        self._file.flush()
+        os.fsync(self._file.fileno())
+        self._file.close()
+        self._tmp.replace(self.path)
+
+    def abort(self) -> None:
+        """Drop the partial file."""
+        self._file.close()
+        self._tmp.unlink(missing_ok=True)
+
+    def __enter__(self) -> EpisodeWriter:
+        return self
+
+    def __exit__(self, exc_type: object, exc: object, tb: object) -> None:
+        if exc_type is None:
+            self.close()
+        else:
+            self.abort()
+

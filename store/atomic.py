@@ -1,0 +1,63 @@
+"""Atomic file and folder publication: write under a temporary name, then rename.
+
+A reader never sees a half-written file: until the rename the output has a hidden temporary
+name in the same folder (same filesystem, so ``os.replace`` is atomic), and a crash leaves only
+that temporary, which the next run ignores or removes.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import shutil
+import uuid
+from collections.abc import Iterator
+from pathlib import Path
+
+__all__ = ["TMP_PREFIX", "atomic_dir", "atomic_file", "temp_sibling", "write_text_atomic"]
+
+TMP_PREFIX = ".tmp-"
+"""Temporary outputs are hidden (this prefix) and end in ``.part``: no glob for the final
+name matches them, and a later run may delete them."""
+
+
+def temp_sibling(final: Path) -> Path:
+    """A unique temporary name in ``final``'s folder (same filesystem, so rename is atomic)."""
+    return final.with_name(f"{TMP_PREFIX}{uuid.uuid4().hex[:8]}-{final.name}.part")
+
+
+@contextlib.contextmanager
+def atomic_file(final: str | Path) -> Iterator[Path]:
+    """Yield a temporary path beside ``final``; on success fsync it and rename it to ``final``."""
+    final = Path(final)
+    tmp = temp_sibling(final)
+    try:
+        yield tmp
+        with tmp.open("rb") as fh:
+            os.fsync(fh.fileno())
+        tmp.replace(final)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+@contextlib.contextmanager
+def atomic_dir(final: str | Path) -> Iterator[Path]:
+    """Yield a temporary folder beside ``final``; on success rename it to ``final``.
+
+    ``final`` must not exist yet (folders cannot be replaced atomically).
+    """
+    final = Path(final)
+    tmp = temp_sibling(final)
+    tmp.mkdir(parents=True)
+    try:
+        yield tmp
+        tmp.rename(final)
+    finally:
+        if tmp.exists():
+            shutil.rmtree(tmp)
+
+
+def write_text_atomic(final: str | Path, text: str) -> None:
+    """Write ``text`` to ``final`` atomically."""
+    with atomic_file(final) as tmp:
+        tmp.write_text(text)

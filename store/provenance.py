@@ -1,0 +1,53 @@
+"""Provenance of an output folder: tool version, git commit, package versions, machine."""
+
+from __future__ import annotations
+
+import importlib.metadata
+import platform
+import subprocess
+from pathlib import Path
+from typing import Any
+
+__all__ = ["provenance", "tool_version"]
+
+_PACKAGES = ("numpy", "torch", "pyarrow", "polars", "mcap", "mcap-ros2-support", "rosbags",
+             "open3d", "rerun-sdk", "fpsample", "safetensors")
+
+
+def tool_version() -> str:
+    """Installed version of the ``unic-platform`` distribution."""
+    try:
+        return importlib.metadata.version("unic-platform")
+    except importlib.metadata.PackageNotFoundError:
+        return "0+unknown"
+
+
+def _git_commit() -> str | None:
+    root = Path(__file__).resolve().parent.parent
+    try:
+        out = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True,
+                             text=True, timeout=5, check=True)
+        dirty = subprocess.run(["git", "-C", str(root), "status", "--porcelain",
+                                "--untracked-files=no"], capture_output=True, text=True,
+                               timeout=5).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return out.stdout.strip() + ("-dirty" if dirty else "")
+
+
+def provenance() -> dict[str, Any]:
+    """What produced an output: tool version, git commit, package versions and machine."""
+    versions = {}
+    for name in _PACKAGES:
+        try:
+            versions[name] = importlib.metadata.version(name)
+        except importlib.metadata.PackageNotFoundError:
+            continue
+    return {
+        "tool": "unic-platform",
+        "tool_version": tool_version(),
+        "git_commit": _git_commit(),
+        "python": platform.python_version(),
+        "machine": f"{platform.machine()} {platform.system()} {platform.release()}",
+        "packages": versions,
+    }

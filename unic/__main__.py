@@ -1,0 +1,5 @@
+"""``python -m unic`` runs the ``unic`` command."""
+
+from unic.cli import main
+
+main()

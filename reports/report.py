@@ -1,0 +1,56 @@
+"""``render_report``: results folder in, report files out (what ``unic report`` calls)."""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable
+from pathlib import Path
+
+from store.atomic import atomic_file, write_text_atomic
+from store.errors import ConfigError
+
+from .document import build_report
+from .model import Report
+from .render_html import render_html
+from .render_md import render_markdown
+from .render_tex import render_latex
+from .results import load_results
+
+__all__ = ["FORMATS", "render_report"]
+
+RENDERERS: dict[str, Callable[[Report], str]] = {
+    "md": render_markdown, "tex": render_latex, "html": render_html}
+FORMATS: tuple[str, ...] = tuple(RENDERERS)
+"""Output formats: ``report.md``, ``report.tex``, ``report.html``."""
+
+
+def render_report(results: str | Path, out: str | Path,
+                  formats: Iterable[str] = FORMATS) -> list[Path]:
+    """Render the benchmark report of the results folder ``results`` into ``out``.
+
+    Writes ``report.<fmt>`` for each format, and ``degradation.png`` beside them when Markdown
+    or LaTeX is asked for (they link the figure; the HTML page embeds it). Every file is
+    written atomically. Returns the written paths, figure last.
+
+    Raises :class:`store.errors.DataError` for a results folder that cannot be reported
+    (missing files, mixed runs) and :class:`store.errors.ConfigError` for an unknown format.
+    """
+    formats = tuple(dict.fromkeys(formats))  # keep order, drop repeats
+    unknown = [f for f in formats if f not in RENDERERS]
+    if unknown or not formats:
+        raise ConfigError(f"unknown report format {unknown[0]!r}; formats are "
+                          f"{', '.join(FORMATS)}" if unknown else "no report format given")
+    report = build_report(load_results(results))
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    written = []
+    for fmt in formats:
+        path = out / f"report.{fmt}"
+        write_text_atomic(path, RENDERERS[fmt](report))
+        written.append(path)
+    if {"md", "tex"} & set(formats):
+        for figure in report.figures:
+            path = out / figure.filename
+            with atomic_file(path) as tmp:
+                tmp.write_bytes(figure.png)
+            written.append(path)
+    return written

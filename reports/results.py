@@ -1,0 +1,297 @@
+"""Read and check an evaluation results folder (the contract in ``docs/architecture.md``).
+
+Everything the report shows comes from here, and nothing here looks at the store or the
+models. A folder that cannot be reported as it is (a file missing, a column missing, runs that
+do not belong together) raises one :class:`store.errors.DataError` naming what is wrong; cells
+that simply have no data are not an error: the tables show them as "n/a".
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import polars as pl
+
+from store.errors import DataError
+from store.schema import SUBSETS
+
+from .labels import CONDITION_NAMES, METRIC_NAMES, OBJECTS, method_order
+
+__all__ = [
+    "DATASET_GROUPS",
+    "FILES",
+    "Results",
+    "Stat",
+    "load_results",
+]
+
+DATASET_GROUPS = ("all", "train", "valid", "all_contact", "single_contact", "no_contact")
+SOURCES = ("validation", "final")
+
+# Column name -> kind, per file; kinds are checked loosely (any integer width, any float).
+_STR, _INT, _NUM = "string", "integer", "number"
+_COLUMNS: dict[str, dict[str, str]] = {
+    "metrics.parquet": {"method": _STR, "seed": _INT, "objects": _STR, "subset": _STR,
+                        "condition": _STR, "metric": _STR, "value": _NUM, "n_frames": _INT,
+                        "source": _STR},
+    "summary.parquet": {"method": _STR, "objects": _STR, "subset": _STR, "condition": _STR,
+                        "metric": _STR, "mean": _NUM, "std": _NUM, "n_seeds": _INT},
+    "timing.parquet": {"method": _STR, "condition": _STR, "device": _STR, "threads": _INT,
+                       "points": _INT, "passes": _INT, "mean_ms": _NUM, "std_ms": _NUM},
+    "dataset.parquet": {"objects": _STR, "group": _STR, "episodes": _INT, "frames": _INT},
+}
+_KEYS: dict[str, tuple[str, ...]] = {
+    "metrics.parquet": ("method", "seed", "objects", "subset", "condition", "metric", "source"),
+    "summary.parquet": ("method", "objects", "subset", "condition", "metric"),
+    "timing.parquet": ("method", "condition", "device", "threads"),
+    "dataset.parquet": ("objects", "group"),
+}
+_DOMAINS: dict[str, tuple[str, ...]] = {
+    "objects": OBJECTS, "subset": SUBSETS, "condition": CONDITION_NAMES,
+    "metric": METRIC_NAMES, "source": SOURCES, "group": DATASET_GROUPS,
+}
+FILES: tuple[str, ...] = (*_COLUMNS, "evaluation.json")
+"""The files a results folder must hold."""
+
+_CELL = ("method", "objects", "subset", "condition", "metric")
+
+
+@dataclass(frozen=True)
+class Stat:
+    """One aggregated cell: mean and spread over ``n`` seeds (or timing passes)."""
+
+    mean: float
+    std: float | None
+    n: int
+
+
+@dataclass(frozen=True)
+class Results:
+    """A checked results folder: the four tables, ``evaluation.json``, and the run set."""
+
+    folder: Path
+    metrics: pl.DataFrame
+    summary: pl.DataFrame
+    timing: pl.DataFrame
+    dataset: pl.DataFrame
+    evaluation: dict[str, Any]
+    methods: tuple[str, ...]
+    """Methods with validation metrics, in the paper's row order."""
+    seeds: tuple[int, ...]
+    """The seed set every method was run with."""
+
+    cells: Mapping[tuple[str, ...], Stat] = field(repr=False, default_factory=dict)
+    """Summary cells that have data, keyed by (method, objects, subset, condition, metric)."""
+
+    @property
+    def protocol(self) -> dict[str, Any]:
+        """``evaluation.json``'s protocol: epochs, val_every, last_k, seeds."""
+        return self.evaluation["protocol"]
+
+    def cell(self, method: str, objects: str, subset: str, condition: str,
+             metric: str) -> Stat | None:
+        """The summary cell, or ``None`` where there is no data (no row, no seeds, NaN)."""
+        return self.cells.get((method, objects, subset, condition, metric))
+
+    def count(self, objects: str, group: str) -> tuple[int, int] | None:
+        """Table I: (episodes, frames) of a group, or ``None`` where the row is missing."""
+        rows = self.dataset.filter((pl.col("objects") == objects) & (pl.col("group") == group))
+        return None if rows.is_empty() else (int(rows["episodes"][0]), int(rows["frames"][0]))
+
+
+def _summary_cells(summary: pl.DataFrame) -> dict[tuple[str, ...], Stat]:
+    cells = {}
+    for row in summary.iter_rows(named=True):
+        mean, n = row["mean"], row["n_seeds"]
+        if mean is None or math.isnan(mean) or not n:
+            continue  # no data: the tables show n/a
+        std = row["std"]
+        std = None if std is None or math.isnan(std) else float(std)
+        cells[tuple(row[c] for c in _CELL)] = Stat(float(mean), std, int(n))
+    return cells
+
+
+def load_results(folder: str | Path) -> Results:
+    """Read ``folder`` and check it against the results contract.
+
+    Raises :class:`DataError` (one line) for a missing file, column or key, a value outside
+    the contract, duplicate rows, or mixed runs: methods with different seed sets, seeds other
+    than the protocol's, runs from another protocol or store version, or a summary that does
+    not match the metrics it claims to summarise.
+    """
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise DataError(f"results folder {folder} does not exist")
+    missing = [name for name in FILES if not (folder / name).is_file()]
+    if missing:
+        raise DataError(f"results folder {folder} is missing {', '.join(missing)}")
+    frames = {name: _read_table(folder / name) for name in _COLUMNS}
+    evaluation = _read_evaluation(folder / "evaluation.json")
+    metrics = frames["metrics.parquet"].filter(pl.col("source") == "validation")
+    if metrics.is_empty():
+        raise DataError(f"{folder / 'metrics.parquet'} has no rows with source = validation")
+    seeds = _check_seed_sets(metrics, evaluation)
+    _check_runs(metrics, evaluation)
+    _check_summary(frames["summary.parquet"], metrics)
+    return Results(folder=folder, metrics=frames["metrics.parquet"],
+                   summary=frames["summary.parquet"], timing=frames["timing.parquet"],
+                   dataset=frames["dataset.parquet"], evaluation=evaluation,
+                   methods=tuple(method_order(metrics["method"].unique().to_list())),
+                   seeds=seeds, cells=_summary_cells(frames["summary.parquet"]))
+
+
+def _read_table(path: Path) -> pl.DataFrame:
+    try:
+        df = pl.read_parquet(path)
+    except (OSError, pl.exceptions.PolarsError) as exc:
+        raise DataError(f"{path} is not a readable Parquet file ({type(exc).__name__})") from exc
+    columns = _COLUMNS[path.name]
+    absent = [c for c in columns if c not in df.columns]
+    if absent:
+        raise DataError(f"{path} lacks column(s) {', '.join(absent)}")
+    for name, kind in columns.items():
+        if not _is_kind(df.schema[name], kind):
+            raise DataError(f"{path}: column {name} is {df.schema[name]}, expected {kind}")
+    # Categorical or Enum text compares and groups like plain strings from here on.
+    df = df.with_columns(pl.col(c).cast(pl.String) for c, k in columns.items() if k == _STR)
+    for name, allowed in _DOMAINS.items():
+        if name in columns:
+            _check_domain(path, df, name, allowed)
+    keys = list(_KEYS[path.name])
+    nulls = [k for k in keys if df[k].null_count()]
+    if nulls:
+        raise DataError(f"{path}: column {nulls[0]} has null values")
+    dup = df.filter(df.select(keys).is_duplicated())
+    if not dup.is_empty():
+        raise DataError(f"{path} has duplicate rows for {_describe(dup.row(0, named=True), keys)}")
+    return df
+
+
+def _is_kind(dtype: pl.DataType, kind: str) -> bool:
+    if kind == _STR:
+        return dtype == pl.String or isinstance(dtype, pl.Categorical | pl.Enum)
+    if kind == _INT:
+        return dtype.is_integer()
+    return dtype.is_numeric()
+
+
+def _check_domain(path: Path, df: pl.DataFrame, column: str, allowed: Iterable[str]) -> None:
+    allowed = tuple(allowed)
+    bad = sorted(set(df[column].to_list()) - set(allowed), key=str)
+    if bad:
+        raise DataError(f"{path}: unknown {column} {bad[0]!r} (expected one of "
+                        f"{', '.join(allowed)})")
+
+
+def _describe(row: Mapping[str, Any], keys: Iterable[str]) -> str:
+    return "/".join(str(row[k]) for k in keys)
+
+
+def _read_evaluation(path: Path) -> dict[str, Any]:
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise DataError(f"{path} is not valid JSON ({exc})") from exc
+    if not isinstance(data, dict):
+        raise DataError(f"{path} must hold a JSON object")
+    for key, keys in (("protocol", ("epochs", "val_every", "last_k", "seeds")),
+                      ("store", ("path", "version"))):
+        section = data.get(key)
+        if not isinstance(section, dict):
+            raise DataError(f"{path}: missing object {key!r}")
+        absent = [k for k in keys if k not in section]
+        if absent:
+            raise DataError(f"{path}: missing key {key}.{absent[0]}")
+    if not isinstance(data.get("runs"), list):
+        raise DataError(f"{path}: missing list 'runs'")
+    if not isinstance(data.get("provenance"), dict):
+        raise DataError(f"{path}: missing object 'provenance'")
+    return data
+
+
+def _check_seed_sets(metrics: pl.DataFrame, evaluation: dict[str, Any]) -> tuple[int, ...]:
+    per_method = {m: tuple(sorted(set(g["seed"].to_list())))
+                  for (m,), g in metrics.group_by("method")}
+    distinct = set(per_method.values())
+    if len(distinct) > 1:
+        listing = "; ".join(f"{m}: {_seeds(per_method[m])}" for m in method_order(list(per_method)))
+        raise DataError(f"mixed runs in metrics.parquet: methods have different seed sets "
+                        f"({listing})")
+    seeds = distinct.pop()
+    expected = evaluation["protocol"]["seeds"]
+    ok = (len(seeds) == expected if isinstance(expected, int)
+          else sorted(expected) == list(seeds) if isinstance(expected, list) else False)
+    if not ok:
+        raise DataError(f"mixed runs: metrics.parquet has seeds {_seeds(seeds)} but "
+                        f"evaluation.json protocol.seeds is {expected}")
+    return seeds
+
+
+def _seeds(seeds: Iterable[int]) -> str:
+    return ",".join(str(s) for s in seeds)
+
+
+def _check_runs(metrics: pl.DataFrame, evaluation: dict[str, Any]) -> None:
+    """Runs listed in evaluation.json = runs in the metrics, all from one protocol and store."""
+    listed: set[tuple[str, int]] = set()
+    for i, run in enumerate(evaluation["runs"]):
+        if not isinstance(run, dict) or "method" not in run or "seed" not in run:
+            raise DataError(f"evaluation.json: runs[{i}] must be an object with method and seed")
+        name = f"run {run['method']} seed {run['seed']}"
+        listed.add((str(run["method"]), int(run["seed"])))
+        for section in ("protocol", "store"):
+            _check_same(name, section, run.get(section), evaluation[section])
+    found = {(m, int(s)) for m, s in metrics.select("method", "seed").unique().iter_rows()}
+    for what, runs in (("lists runs without metrics", listed - found),
+                       ("lacks runs that metrics.parquet has", found - listed)):
+        if runs:
+            shown = ", ".join(f"{m} seed {s}" for m, s in sorted(runs))
+            raise DataError(f"mixed runs: evaluation.json {what}: {shown}")
+
+
+def _check_same(name: str, section: str, own: Any, top: dict[str, Any]) -> None:
+    # A run records the protocol and store it was trained on where evaluate knows them; any
+    # key it records must agree with the folder's own, or the runs are not one experiment.
+    if own is None:
+        return
+    if not isinstance(own, dict):
+        raise DataError(f"evaluation.json: {name}: {section} must be an object")
+    for key, value in own.items():
+        if key in top and top[key] != value:
+            raise DataError(f"mixed runs: {name} has {section}.{key} = {value!r}, "
+                            f"evaluation.json has {top[key]!r}")
+
+
+def _check_summary(summary: pl.DataFrame, metrics: pl.DataFrame) -> None:
+    """The summary must be the metrics' own aggregate (else it is stale or from other runs)."""
+    valid = metrics.filter(pl.col("value").is_not_null() & pl.col("value").is_not_nan())
+    grouped = valid.group_by(list(_CELL)).agg(pl.col("value").mean().alias("m"),
+                                               pl.len().alias("n"))
+    own = {tuple(key): (float(m), int(n)) for *key, m, n in grouped.iter_rows()}
+    theirs: dict[tuple[Any, ...], tuple[float, int]] = {}
+    for row in summary.iter_rows(named=True):
+        mean, n = row["mean"], row["n_seeds"] or 0
+        if mean is not None and not math.isnan(mean) and n > 0:
+            theirs[tuple(row[c] for c in _CELL)] = (float(mean), int(n))
+    bad = [key for key in sorted(own.keys() | theirs.keys(), key=str)
+           if not _agrees(own.get(key), theirs.get(key))]
+    if bad:
+        key = bad[0]
+        raise DataError(f"summary.parquet does not match metrics.parquet in {len(bad)} cell(s), "
+                        f"e.g. {'/'.join(map(str, key))}: summary {_show(theirs.get(key))}, "
+                        f"metrics {_show(own.get(key))}")
+
+
+def _agrees(a: tuple[float, int] | None, b: tuple[float, int] | None) -> bool:
+    if a is None or b is None:
+        return a is b
+    return a[1] == b[1] and math.isclose(a[0], b[0], rel_tol=1e-6, abs_tol=1e-9)
+
+
+def _show(cell: tuple[float, int] | None) -> str:
+    return "no data" if cell is None else f"mean {cell[0]:.6g} over {cell[1]} seed(s)"

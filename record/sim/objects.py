@@ -97,6 +97,7 @@ class Gripper:
     com = np.array([0.0, 0.0, -0.085])
 
     @staticmethod
+    @functools.lru_cache(maxsize=8)  # rebuilt per frame otherwise: hulls are not free
     def parts(opening: float) -> list:
         """Finger, body, wrist and arm-link parts for a finger gap of ``opening`` metres."""
         t, half = Gripper.finger_thickness, opening / 2

@@ -18,3 +18,76 @@ def tiny_recording(tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("tiny-recording")
     record_dataset(load_rig_config("tiny"), out, seed=TINY_SEED, preset="tiny")
     return out
+
+
+STORE_SEED = 11
+"""Split seed of the ``tiny_store`` fixture."""
+
+
+@pytest.fixture(scope="session")
+def tiny_store(tiny_recording: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The ``tiny_recording`` folder ingested with the default config (read-only for tests);
+    returns the store root."""
+    from ingest import ingest, load_ingest_config
+
+    root = tmp_path_factory.mktemp("tiny-store") / "store"
+    report = ingest([tiny_recording], root, load_ingest_config(), seed=STORE_SEED, workers=1)
+    assert report.ok, report.failed
+    return root
+
+
+@pytest.fixture
+def synthetic_episode():
+    """Factory writing a small synthetic episode (MCAP + static sidecar) through
+    ``record.writer``: ``write(folder, name, frames=5, mutate=None, topics=None,
+    annotation=True) -> Path``.
+
+    Clouds are 1,500 points inside the default crop box; every stream is stamped on a clean
+    10 Hz grid (log time 2 ms later). ``mutate(role, k, message) -> message | None`` may
+    alter message k of a role or drop it (None).
+    """
+    import zlib
+
+    import numpy as np
+
+    from record.annotation import ContactAnnotation, sidecar_path, write_annotation
+    from record.contract import EpisodeInfo, stream
+    from record.writer import (
+        EpisodeWriter,
+        image_32fc2,
+        pointcloud2,
+        pose_stamped,
+        wrench_stamped,
+    )
+
+    def write(folder: Path, name: str, frames: int = 5, mutate=None, topics=None,
+              annotation: bool = True) -> Path:
+        rng = np.random.default_rng(zlib.crc32(name.encode()))
+        info = EpisodeInfo(name, "block", "seen", "point", "table", "sim", 1)
+        path = folder / f"{name}.mcap"
+        t0 = 1_767_225_600_000_000_000
+        builders = {
+            "points": lambda s: pointcloud2(s, stream("points").frame_id, rng.uniform(
+                [-0.1, -0.1, 0.3], [0.1, 0.1, 0.6], (1500, 3))),
+            "ee_pose": lambda s: pose_stamped(s, "base_link", np.zeros(3),
+                                              rng.normal(size=4)),
+            "wrench": lambda s: wrench_stamped(s, "ft_sensor", rng.normal(size=3),
+                                               rng.normal(size=3)),
+            "tactile_left": lambda s: image_32fc2(s, "tactile_left", rng.normal(size=(7, 9, 2))),
+            "tactile_right": lambda s: image_32fc2(s, "tactile_right",
+                                                   rng.normal(size=(7, 9, 2))),
+        }
+        with EpisodeWriter(path, info, topics=topics) as writer:
+            for k in range(frames):
+                for role, build in builders.items():
+                    stamp = t0 + k * 100_000_000
+                    msg = build(stamp)
+                    msg = mutate(role, k, msg) if mutate else msg
+                    if msg is not None:
+                        writer.write(role, msg, stamp + 2_000_000)
+        if annotation:
+            write_annotation(sidecar_path(path), ContactAnnotation(
+                name, "block", "seen", "point", "table", points=np.array([[0.0, 0.0, 0.5]])))
+        return path
+
+    return write

@@ -1,0 +1,198 @@
+"""Ingest speed: frames/s, and ingest time against a raw MCAP read of the same files.
+
+    python bench/ingest_speed.py --preset tiny                 # records into a temp folder
+    python bench/ingest_speed.py --data data/paper --workers 2 # takes a recorded folder
+
+Steps: (1) record the preset unless ``--data`` holds recordings; (2) raw read: iterate every
+message of every file with ``mcap``'s reader, no decoding, first in one process, then in a
+pool of ``--workers`` processes (it also warms the page cache for the ingest); (3) ingest into
+a fresh store; (4) the two design measurements behind docs/ingest.md: fpsample's bucket FPS
+against open3d's ``farthest_point_down_sample`` on cropped clouds of the data, and the
+``mcap_ros2`` decoder against the ``rosbags`` deserializer. Prints the machine and every
+figure; ``--json`` also writes them. Not a test: nothing is asserted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import concurrent.futures as cf
+import json
+import multiprocessing
+import os
+import platform
+import shutil
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+
+def machine() -> dict[str, Any]:
+    """Where the figures come from."""
+    return {"platform": platform.platform(), "processor": platform.processor() or
+            platform.machine(), "cores": os.cpu_count(), "python": platform.python_version()}
+
+
+def record(preset: str, out: Path, seed: int) -> float:
+    """Record ``preset`` into ``out``; seconds."""
+    from record import load_rig_config
+    from record.sim.dataset import record_dataset
+
+    start = time.perf_counter()
+    record_dataset(load_rig_config(preset), out, seed=seed, preset=preset)
+    return time.perf_counter() - start
+
+
+def _count_messages(path: str) -> int:
+    from mcap.reader import make_reader
+
+    with Path(path).open("rb") as fh:
+        return sum(1 for _ in make_reader(fh).iter_messages(log_time_order=False))
+
+
+def raw_read(files: list[str], workers: int) -> tuple[float, int]:
+    """Seconds to iterate every message of ``files`` undecoded, and the message count."""
+    start = time.perf_counter()
+    if workers <= 1:
+        n = sum(_count_messages(f) for f in files)
+    else:
+        with cf.ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) \
+                as pool:
+            n = sum(pool.map(_count_messages, files, chunksize=8))
+    return time.perf_counter() - start, n
+
+
+def run_ingest(data: Path, store: Path, workers: int, seed: int) -> tuple[float, Any]:
+    """Seconds of a full ingest of ``data`` into a new store, and its report."""
+    from ingest import ingest, load_ingest_config
+
+    start = time.perf_counter()
+    report = ingest([data], store, load_ingest_config(), seed=seed, workers=workers)
+    return time.perf_counter() - start, report
+
+
+def _clouds(files: list[str], count: int) -> list[np.ndarray]:
+    """Cropped clouds (N, 3) of the first cloud message of ``count`` files."""
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    from ingest.config import IngestConfig
+    from ingest.decode import cloud_columns
+    from ingest.points import crop
+
+    cfg, out = IngestConfig(), []
+    for f in files[:count]:
+        with Path(f).open("rb") as fh:
+            reader = make_reader(fh, decoder_factories=[DecoderFactory()])
+            for _, _, _, msg in reader.iter_decoded_messages(topics=[cfg.topics.points]):
+                out.append(crop(cloud_columns(msg), cfg.crop))
+                break
+    return out
+
+
+def fps_compare(files: list[str], count: int = 20) -> dict[str, float]:
+    """Mean ms per cloud of fpsample's bucket FPS and open3d's FPS, 1,024 points."""
+    import fpsample
+    import open3d as o3d
+
+    clouds = [c for c in _clouds(files, count) if len(c) >= 1024]
+    start = time.perf_counter()
+    for c in clouds:
+        fpsample.bucket_fps_kdline_sampling(c, 1024, 5, start_idx=0)
+    fps_ms = (time.perf_counter() - start) / len(clouds) * 1e3
+    pcs = [o3d.geometry.PointCloud(o3d.utility.Vector3dVector(c.astype(np.float64)))
+           for c in clouds]
+    start = time.perf_counter()
+    for pc in pcs:
+        pc.farthest_point_down_sample(1024)
+    o3d_ms = (time.perf_counter() - start) / len(clouds) * 1e3
+    return {"clouds": len(clouds), "points_in_crop_mean": float(np.mean([len(c) for c in
+                                                                          clouds])),
+            "fpsample_ms": fps_ms, "open3d_ms": o3d_ms, "speedup": o3d_ms / fps_ms}
+
+
+def decoder_compare(path: str) -> dict[str, dict[str, float]]:
+    """Microseconds per message of the mcap_ros2 decoder and the rosbags deserializer."""
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+    from rosbags.typesys import Stores, get_typestore
+
+    store, factory, by_type = get_typestore(Stores.ROS2_HUMBLE), DecoderFactory(), {}
+    with Path(path).open("rb") as fh:
+        for schema, _, msg in make_reader(fh).iter_messages():
+            by_type.setdefault(schema.name, (schema, []))[1].append(msg.data)
+    out = {}
+    for name, (schema, datas) in by_type.items():
+        decode = factory.decoder_for("cdr", schema)
+        t = {}
+        for label, fn in (("mcap_ros2_us", decode),
+                          ("rosbags_us", lambda d, n=name: store.deserialize_cdr(d, n))):
+            start = time.perf_counter()
+            for _ in range(20):
+                for d in datas:
+                    fn(d)
+            t[label] = (time.perf_counter() - start) / (20 * len(datas)) * 1e6
+        out[name] = t
+    return out
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--preset", default="tiny", help="rig preset to record if no --data")
+    parser.add_argument("--data", type=Path, help="recorded folder (recorded into if empty)")
+    parser.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--json", type=Path, help="also write the figures here")
+    args = parser.parse_args()
+
+    tmp = Path(tempfile.mkdtemp(prefix="unic-bench-"))
+    figures: dict[str, Any] = {"machine": machine(), "workers": args.workers}
+    try:
+        data = args.data or tmp / "data"
+        if not (data.is_dir() and any(data.glob("*.mcap"))):
+            figures["record_s"] = record(args.preset, data, args.seed)
+        files = sorted(str(p) for p in data.glob("*.mcap"))
+        figures["files"], figures["bytes"] = len(files), sum(Path(f).stat().st_size for f in files)
+        figures["raw_read_1_s"], figures["messages"] = raw_read(files, 1)
+        figures[f"raw_read_{args.workers}_s"], _ = raw_read(files, args.workers)
+        seconds, report = run_ingest(data, tmp / "store", args.workers, args.seed)
+        frames = report.frames_added
+        figures.update(ingest_s=seconds, frames=frames, frames_per_s=frames / seconds,
+                       failed=len(report.failed),
+                       ratio_to_raw_read_1=seconds / figures["raw_read_1_s"],
+                       ratio_to_raw_read_workers=seconds / figures[f"raw_read_{args.workers}_s"])
+        figures["fps"] = fps_compare(files)
+        figures["decoders"] = decoder_compare(files[0])
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    _print(figures)
+    if args.json:
+        args.json.write_text(json.dumps(figures, indent=1) + "\n")
+
+
+def _print(figures: dict[str, Any]) -> None:
+    m = figures["machine"]
+    w = figures["workers"]
+    print(f"machine: {m['platform']}, {m['processor']}, {m['cores']} cores, "
+          f"Python {m['python']}")
+    print(f"data: {figures['files']} files, {figures['bytes'] / 1e6:.0f} MB, "
+          f"{figures['messages']} messages")
+    print(f"raw mcap read (no decoding): {figures['raw_read_1_s']:.2f} s in 1 process, "
+          f"{figures[f'raw_read_{w}_s']:.2f} s in {w}")
+    print(f"ingest ({w} workers): {figures['ingest_s']:.2f} s, {figures['frames']} frames, "
+          f"{figures['frames_per_s']:.0f} frames/s, {figures['failed']} failed")
+    print(f"ingest / raw read: {figures['ratio_to_raw_read_1']:.1f}x (1 process), "
+          f"{figures['ratio_to_raw_read_workers']:.1f}x ({w} processes)")
+    f = figures["fps"]
+    print(f"FPS to 1,024 of {f['points_in_crop_mean']:.0f} points ({f['clouds']} clouds): "
+          f"fpsample bucket {f['fpsample_ms']:.2f} ms, open3d {f['open3d_ms']:.2f} ms "
+          f"({f['speedup']:.1f}x)")
+    for name, t in figures["decoders"].items():
+        print(f"decode {name}: mcap_ros2 {t['mcap_ros2_us']:.1f} us, rosbags "
+              f"{t['rosbags_us']:.1f} us")
+
+
+if __name__ == "__main__":
+    main()

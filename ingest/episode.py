@@ -1,0 +1,160 @@
+"""One recording to synchronised, cropped and sampled frames (the work of one pool task).
+
+The result carries everything but the annotation, which the parent process joins (it knows
+every sidecar). Frame-level faults are repaired or nulled here and counted:
+
+- a sample with NaN or infinite values (or a zero quaternion) is discarded before
+  synchronisation (``nan_repaired``); the frame takes the nearest valid sample in tolerance;
+- messages out of stamp order are put back in order, repeated stamps dropped
+  (``out_of_order``);
+- a cloud with fewer than ``sampling.min_points`` points in the crop gives no frame
+  (``dropped_frames``, with the gaps in the cloud stamps);
+- a cloud with fewer than M points in the crop is resampled (``points_resampled``).
+
+The per-frame counts (missing samples, resampled frames) are taken by the parent after the
+annotation join, which may drop frames.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ingest import decode
+from ingest.config import IngestConfig
+from ingest.points import crop, frame_rng, sample
+from ingest.reader import Recording, TimedMessage, read_recording
+from ingest.sync import effective_stamps, gaps, nearest, stamp_order
+from record.contract import EpisodeInfo
+from store.errors import DataError
+from store.schema import SKEW_STREAMS
+from store.tables import EpisodeFrames
+
+__all__ = ["COLUMN_ROLE", "EpisodeResult", "process_recording"]
+
+COLUMN_ROLE = {"rotation": "ee_pose", "wrench": "wrench", "tactile_left": "tactile_left",
+               "tactile_right": "tactile_right"}
+"""Synchronised store column -> the stream role it is read from."""
+
+
+@dataclass
+class EpisodeResult:
+    """A recording's frames before the annotation join, and what was counted on the way."""
+
+    source: str
+    episode_id: str
+    info: EpisodeInfo | None  # the unic.episode metadata, when the recording has it
+    tactile_grid: tuple[int, int] | None  # (H, W); None when no tactile message was read
+    frames: EpisodeFrames
+    quality: dict[str, int] = field(default_factory=dict)
+
+
+def process_recording(path: str, kind: str, cfg: IngestConfig) -> EpisodeResult:
+    """Read, decode, synchronise, crop and sample the recording at ``path``.
+
+    Raises :class:`DataError` (one line naming the file) for a file-level fault.
+    """
+    rec = read_recording(Path(path), kind, cfg)
+    info = _episode_info(rec)
+    episode_id = info.episode_id if info else Path(path).name.removesuffix(".mcap")
+    frames, quality = _cloud_frames(rec, episode_id, cfg)
+    grid = _tactile_grid(rec)
+    tol = round(cfg.sync.tolerance_ms * 1e6)
+    nan = 0
+    for column in SKEW_STREAMS:
+        stamps, values, bad = _samples(rec, COLUMN_ROLE[column], grid, cfg)
+        nan += bad
+        order, late = stamp_order(stamps)
+        quality["out_of_order"] += late
+        idx, skew, ok = nearest(frames.time_ns, stamps[order], tol)
+        frames.streams[column] = (values[order][idx] if len(order) else
+                                  np.zeros((len(frames), *values.shape[1:]), np.float32))
+        frames.present[column] = ok
+        frames.skew_ns[column] = np.where(ok, skew, 0)
+    quality["nan_repaired"] = nan
+    return EpisodeResult(path, episode_id, info, grid, frames, quality)
+
+
+def _episode_info(rec: Recording) -> EpisodeInfo | None:
+    if rec.metadata is None:
+        return None
+    try:
+        return EpisodeInfo.from_metadata(rec.metadata)
+    except (KeyError, TypeError, ValueError) as exc:
+        raise DataError(f"{rec.path}: invalid unic.episode metadata ({exc})") from None
+
+
+def _stamps(messages: list[TimedMessage]) -> np.ndarray:
+    header = np.array([decode.stamp_ns(m.msg) for m in messages], np.int64)
+    log = np.array([m.log_ns for m in messages], np.int64)
+    return effective_stamps(header, log)
+
+
+def _cloud_frames(rec: Recording, episode_id: str,
+                  cfg: IngestConfig) -> tuple[EpisodeFrames, dict[str, int]]:
+    messages = rec.messages["points"]
+    stamps = _stamps(messages)
+    order, late = stamp_order(stamps)
+    kept_stamps, clouds, in_crop, resampled = [], [], [], []
+    for i in order:
+        try:
+            columns = decode.cloud_columns(messages[i].msg)
+        except ValueError as exc:
+            raise DataError(f"{rec.path}: point cloud {i}: {exc}") from None
+        cropped = crop(columns, cfg.crop)
+        if len(cropped) < cfg.sampling.min_points:
+            continue
+        points, flag = sample(cropped, cfg.sampling, frame_rng(cfg.sampling.seed, episode_id,
+                                                               int(stamps[i])))
+        kept_stamps.append(stamps[i])
+        clouds.append(points)
+        in_crop.append(len(cropped))
+        resampled.append(flag)
+    if not clouds:
+        raise DataError(f"{rec.path}: no point cloud has {cfg.sampling.min_points} or more "
+                        f"points inside the crop box")
+    period = 1e9 / cfg.sync.rate_hz
+    quality = {"dropped_frames": gaps(stamps[order], period) + len(order) - len(clouds),
+               "out_of_order": late}
+    frames = EpisodeFrames(episode_id=episode_id, time_ns=np.array(kept_stamps, np.int64),
+                           points=np.stack(clouds),  # (F, M, 3)
+                           points_in_crop=np.array(in_crop, np.int32),
+                           points_resampled=np.array(resampled, bool))
+    return frames, quality
+
+
+def _tactile_grid(rec: Recording) -> tuple[int, int] | None:
+    """The one (H, W) of every tactile image of the recording; a change is a file fault."""
+    shapes = {(int(m.msg.height), int(m.msg.width))
+              for role in ("tactile_left", "tactile_right") for m in rec.messages[role]}
+    if len(shapes) > 1:
+        found = ", ".join(f"{h}x{w}" for h, w in sorted(shapes))
+        raise DataError(f"{rec.path}: tactile images change shape within the recording "
+                        f"({found})")
+    return shapes.pop() if shapes else None
+
+
+def _value(role: str, msg: Any, flip_wrench: bool) -> np.ndarray:
+    if role == "ee_pose":
+        return decode.canonical_quaternion(msg)
+    if role == "wrench":
+        return -decode.wrench(msg) if flip_wrench else decode.wrench(msg)
+    return decode.markers(msg)
+
+
+def _samples(rec: Recording, role: str, grid: tuple[int, int] | None,
+             cfg: IngestConfig) -> tuple[np.ndarray, np.ndarray, int]:
+    """Stamps (S,) and values (S, *shape) of the valid samples of ``role`` in log order, and
+    how many samples were discarded for non-finite values."""
+    messages = rec.messages[role]
+    shape = {"ee_pose": (4,), "wrench": (6,)}.get(role, (*(grid or (1, 1)), 2))
+    try:
+        values = np.stack([_value(role, m.msg, cfg.flip_wrench) for m in messages]) if \
+            messages else np.zeros((0, *shape), np.float32)
+    except ValueError as exc:
+        raise DataError(f"{rec.path}: {getattr(cfg.topics, role)}: {exc}") from None
+    valid = np.isfinite(values).all(axis=tuple(range(1, values.ndim)))  # (S,)
+    return _stamps(messages)[valid], values[valid], int((~valid).sum())

@@ -1,0 +1,78 @@
+"""What an ingest run did: added, replaced, unchanged and failed recordings, and a summary."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+__all__ = ["Failure", "IngestReport"]
+
+
+@dataclass(frozen=True)
+class Failure:
+    """A file-level fault: the file and the one-line message (which names the file too)."""
+
+    path: str
+    message: str
+
+
+@dataclass
+class IngestReport:
+    """Outcome of :func:`ingest.ingest`. ``ok`` is False when any input failed (the CLI then
+    exits non-zero); ``changed`` says whether a new store version was published."""
+
+    store: Path
+    version: int | None
+    changed: bool
+    recordings: int
+    added: list[str] = field(default_factory=list)
+    replaced: list[str] = field(default_factory=list)
+    unchanged: list[str] = field(default_factory=list)
+    failed: list[Failure] = field(default_factory=list)
+    frames_added: int = 0
+    episodes: dict[str, int] = field(default_factory=dict)  # per split, whole store
+    frames: dict[str, int] = field(default_factory=dict)  # per split, whole store
+    seconds: float = 0.0
+
+    @property
+    def ok(self) -> bool:
+        return not self.failed
+
+    @property
+    def message(self) -> str:
+        """One line on what happened to the store."""
+        if self.changed:
+            return (f"{self.store}: published version {self.version} (+{len(self.added)} "
+                    f"episodes, {len(self.replaced)} replaced, {self.frames_added} frames)")
+        if self.version is None:
+            return f"{self.store}: nothing ingested, no store written"
+        return (f"{self.store}: unchanged at version {self.version} (every recording "
+                f"already ingested with the same content and config)")
+
+    def summary_rows(self) -> list[tuple[str, str]]:
+        """(label, value) rows of the end-of-run summary."""
+        rate = self.frames_added / self.seconds if self.seconds > 0 else 0.0
+        rows = [("store", str(self.store)), ("version", str(self.version)),
+                ("recordings found", str(self.recordings)),
+                ("added", str(len(self.added))), ("replaced", str(len(self.replaced))),
+                ("unchanged", str(len(self.unchanged))), ("failed", str(len(self.failed))),
+                ("frames added", f"{self.frames_added} ({rate:.0f} frames/s)"),
+                ("seconds", f"{self.seconds:.1f}")]
+        rows += [(f"{split} episodes / frames",
+                  f"{self.episodes.get(split, 0)} / {self.frames.get(split, 0)}")
+                 for split in sorted(self.episodes)]
+        return rows
+
+    def summary_table(self) -> Any:
+        """The summary as a ``rich.table.Table``, failures listed below it."""
+        from rich.table import Table
+
+        table = Table(title="ingest", show_header=False)
+        table.add_column("what", style="bold")
+        table.add_column("value")
+        for label, value in self.summary_rows():
+            table.add_row(label, value)
+        for f in self.failed:
+            table.add_row("[red]failed[/red]", f.message)
+        return table

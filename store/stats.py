@@ -1,0 +1,83 @@
+"""Normalisation statistics: per-channel mean and standard deviation over the train split.
+
+Computed chunk by chunk with the parallel (Chan et al.) update of count, mean and sum of
+squared deviations in float64, so memory stays one chunk and the result does not depend on the
+chunking. Only present values count (a missing modality's zeros are not data).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import polars as pl
+import pyarrow.parquet as pq
+
+from store.reader import frame_arrays_from_table
+from store.schema import MODALITIES
+
+__all__ = ["MIN_STD", "Moments", "train_normalization"]
+
+MIN_STD = 1e-6
+"""Floor of a reported standard deviation, so that dividing by it is always safe."""
+
+
+@dataclass
+class Moments:
+    """Running count, mean and sum of squared deviations of C channels."""
+
+    count: int
+    mean: np.ndarray  # (C,) float64
+    m2: np.ndarray  # (C,) float64
+
+    @classmethod
+    def empty(cls, channels: int) -> Moments:
+        return cls(0, np.zeros(channels), np.zeros(channels))
+
+    def add(self, values: np.ndarray) -> None:
+        """Fold in ``values`` (N, C)."""
+        n = len(values)
+        if n == 0:
+            return
+        x = values.astype(np.float64)
+        mean = x.mean(axis=0)
+        m2 = ((x - mean) ** 2).sum(axis=0)
+        total = self.count + n
+        delta = mean - self.mean
+        self.mean = self.mean + delta * n / total
+        self.m2 = self.m2 + m2 + delta**2 * self.count * n / total
+        self.count = total
+
+    def summary(self) -> dict[str, Any]:
+        """``mean``, ``std`` (population, floored at :data:`MIN_STD`) and ``count``;
+        mean 0 and std 1 when there is no data."""
+        if self.count == 0:
+            return {"mean": [0.0] * len(self.mean), "std": [1.0] * len(self.mean), "count": 0}
+        std = np.maximum(np.sqrt(self.m2 / self.count), MIN_STD)
+        return {"mean": self.mean.tolist(), "std": std.tolist(), "count": self.count}
+
+
+def train_normalization(folder: Path, episodes: pl.DataFrame,
+                        shapes: dict[str, tuple[int, ...]]) -> dict[str, Any]:
+    """Statistics of every modality over the ``split == "train"`` frames of a version folder.
+
+    ``episodes`` is that version's episode table (``chunk``, ``row_group``, ``split``);
+    ``shapes`` its modality shapes. Points, rotation and wrench are per component; tactile is
+    per channel (dx, dy) over both fingers and every marker.
+    """
+    moments = {"points": Moments.empty(3), "rotation": Moments.empty(shapes["rotation"][0]),
+               "wrench": Moments.empty(shapes["wrench"][0]), "tactile": Moments.empty(2)}
+    train = episodes.filter(pl.col("split") == "train")
+    for (chunk,), part in train.group_by("chunk", maintain_order=True):
+        table = pq.ParquetFile(folder / str(chunk)).read_row_groups(part["row_group"].to_list())
+        f = frame_arrays_from_table(table, shapes)
+        moments["points"].add(f.points.reshape(-1, 3))  # (F * M, 3)
+        moments["rotation"].add(f.rotation[f.present["rotation"]])
+        moments["wrench"].add(f.wrench[f.present["wrench"]])
+        moments["tactile"].add(f.tactile[f.present["tactile"]].reshape(-1, 2))  # (F*2*H*W, 2)
+    out: dict[str, Any] = {m.name: moments[m.name].summary() for m in MODALITIES}
+    out["episodes"] = len(train)
+    out["frames"] = int(train["frames"].sum()) if len(train) else 0
+    return out

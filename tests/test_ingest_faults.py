@@ -1,0 +1,329 @@
+"""Faults: file-level ones fail one file with a one-line message naming it while the others are
+ingested; frame-level ones are repaired or nulled and counted; a kill leaves the old store."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import signal
+import subprocess
+import sys
+import textwrap
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+from mcap.reader import make_reader
+from mcap.writer import Writer
+
+from ingest import ingest, load_ingest_config
+from record.annotation import read_annotation, sidecar_path, write_annotation
+from store import open_store
+from store.errors import DataError
+from store.writer import write_lock
+
+GOOD = "seen-00001"
+
+
+def _data(tiny_recording: Path, tmp_path: Path) -> Path:
+    """A folder with one good episode of the tiny recording (MCAP + sidecar)."""
+    data = tmp_path / "data"
+    data.mkdir()
+    for suffix in (".mcap", ".contacts.json"):
+        shutil.copy(tiny_recording / f"{GOOD}{suffix}", data / f"{GOOD}{suffix}")
+    return data
+
+
+def _one_failure(data: Path, tmp_path: Path, bad: Path, problem: str, **cfg) -> None:
+    report = ingest([data], tmp_path / "store", load_ingest_config(overrides=cfg), workers=1)
+    assert report.added == [GOOD], report.failed  # the other file is still ingested
+    assert not report.ok and len(report.failed) == 1
+    failure = report.failed[0]
+    assert failure.path == str(bad.resolve())
+    assert "\n" not in failure.message and failure.message.startswith(str(bad.resolve()))
+    assert problem in failure.message, failure.message
+
+
+def _rewrite(src: Path, dst: Path, profile: str = "ros2", encoding: str = "cdr",
+             drop: tuple[str, ...] = (), retype: dict[str, str] | None = None) -> None:
+    """Copy ``src`` message by message with another profile, message encoding, without some
+    topics, or with some topics' schema names changed (episode metadata kept)."""
+    retype = retype or {}
+    with src.open("rb") as fh, dst.open("wb") as out:
+        reader = make_reader(fh)
+        writer = Writer(out)
+        writer.start(profile=profile)
+        for m in reader.iter_metadata():
+            writer.add_metadata(m.name, m.metadata)
+        channels: dict[int, int] = {}
+        for schema, ch, msg in reader.iter_messages():
+            if ch.topic in drop:
+                continue
+            if ch.id not in channels:
+                sid = writer.register_schema(retype.get(ch.topic, schema.name), schema.encoding,
+                                             schema.data)
+                channels[ch.id] = writer.register_channel(ch.topic, encoding, sid)
+            writer.add_message(channels[ch.id], msg.log_time, msg.data, msg.publish_time)
+        writer.finish()
+    shutil.copy(sidecar_path(src), sidecar_path(dst))
+
+
+@pytest.mark.parametrize(("name", "damage", "problem"), [
+    ("truncated", lambda b: b[: len(b) // 2], "truncated"),
+    ("cut-footer", lambda b: b[:-20], "truncated"),
+    ("not-mcap", lambda b: b"PK\x03\x04 a zip file, not a recording" * 50, "not an MCAP file"),
+    ("empty", lambda b: b"", "empty file"),
+    ("bitflip", lambda b: b[:60_000] + bytes([b[60_000] ^ 0xFF]) + b[60_001:], "corrupt"),
+])
+def test_damaged_bytes_fail_that_file_only(tiny_recording: Path, tmp_path: Path, name: str,
+                                           damage: Callable[[bytes], bytes], problem: str):
+    data = _data(tiny_recording, tmp_path)
+    bad = data / f"{name}.mcap"
+    bad.write_bytes(damage((tiny_recording / "seen-00002.mcap").read_bytes()))
+    shutil.copy(tiny_recording / "seen-00002.contacts.json", sidecar_path(bad))
+    _one_failure(data, tmp_path, bad, problem)
+
+
+@pytest.mark.parametrize(("kwargs", "problem"), [
+    ({"profile": "ros1"}, "profile is 'ros1'"),
+    ({"encoding": "json"}, "message encoding 'json'"),
+    ({"drop": ("/ft/wrench",)}, "no messages on required topic /ft/wrench"),
+    ({"retype": {"/ft/wrench": "geometry_msgs/msg/Wrench"}}, "carries 'geometry_msgs/msg/Wrench'"),
+    ({"retype": {"/camera/depth/points": "sensor_msgs/msg/LaserScan"}}, "expected "
+                                                                        "'sensor_msgs/msg/PointCloud2'"),
+])
+def test_contract_violations_fail_that_file_only(tiny_recording: Path, tmp_path: Path,
+                                                 kwargs: dict, problem: str):
+    data = _data(tiny_recording, tmp_path)
+    bad = data / "seen-00002.mcap"
+    _rewrite(tiny_recording / "seen-00002.mcap", bad, **kwargs)
+    _one_failure(data, tmp_path, bad, problem)
+
+
+def test_an_optional_role_may_be_absent(tiny_recording: Path, tmp_path: Path):
+    data = _data(tiny_recording, tmp_path)
+    _rewrite(tiny_recording / "seen-00002.mcap", data / "seen-00002.mcap", drop=("/ft/wrench",))
+    required = ["points", "ee_pose", "tactile_left", "tactile_right"]
+    report = ingest([data], tmp_path / "store", load_ingest_config(overrides={
+        "required": required}), workers=1)
+    assert report.ok and sorted(report.added) == [GOOD, "seen-00002"]
+    s = open_store(report.store)
+    f = s.frames(episodes=["seen-00002"])
+    assert not f.present["wrench"].any() and not f.wrench.any()
+    row = s.episodes.filter(s.episodes["episode_id"] == "seen-00002")
+    assert row["missing_wrench"][0] == len(f)
+
+
+def test_episode_without_annotation_fails(synthetic_episode, tmp_path: Path):
+    data = tmp_path / "data"
+    data.mkdir()
+    synthetic_episode(data, GOOD)
+    bad = synthetic_episode(data, "unlabelled", annotation=False)
+    _one_failure(data, tmp_path, bad, "no annotation for episode 'unlabelled'")
+
+
+def test_annotation_for_an_unknown_episode_fails(synthetic_episode, tmp_path: Path):
+    data = tmp_path / "data"
+    data.mkdir()
+    path = synthetic_episode(data, GOOD)
+    ghost = read_annotation(sidecar_path(path))
+    ghost.episode_id = "ghost"
+    bad = data / "ghost.contacts.json"
+    write_annotation(bad, ghost)
+    _one_failure(data, tmp_path, bad, "annotation for unknown episode 'ghost'")
+
+
+def test_broken_sidecar_fails_once(synthetic_episode, tmp_path: Path):
+    data = tmp_path / "data"
+    data.mkdir()
+    synthetic_episode(data, GOOD)
+    path = synthetic_episode(data, "broken")
+    sidecar_path(path).write_text("{not json")
+    report = ingest([data], tmp_path / "store", load_ingest_config(), workers=1)
+    assert report.added == [GOOD]
+    messages = [f.message for f in report.failed]
+    assert any("not valid JSON" in m for m in messages)
+    assert any("no annotation for episode 'broken'" in m for m in messages)
+
+
+def test_tactile_grid_must_match_the_store(synthetic_episode, tmp_path: Path):
+    data = tmp_path / "data"
+    data.mkdir()
+    synthetic_episode(data, GOOD)
+
+    def wide(role, k, msg):
+        if role.startswith("tactile"):
+            from record.writer import image_32fc2
+
+            return image_32fc2(msg["header"]["stamp"]["sec"] * 10**9 + msg["header"]["stamp"][
+                "nanosec"], msg["header"]["frame_id"], np.zeros((8, 9, 2)))
+        return msg
+
+    bad = synthetic_episode(data, "wide", mutate=wide)
+    _one_failure(data, tmp_path, bad, "tactile grid 8x9 differs from the store's 7x9")
+
+
+def _stamp_of(msg: dict) -> int:
+    return msg["header"]["stamp"]["sec"] * 10**9 + msg["header"]["stamp"]["nanosec"]
+
+
+def _set_stamp(msg: dict, stamp_ns: int) -> dict:
+    sec, nsec = divmod(stamp_ns, 10**9)
+    msg["header"]["stamp"] = {"sec": sec, "nanosec": nsec}
+    return msg
+
+
+def _quality(report, episode: str) -> dict:
+    s = open_store(report.store)
+    return s.episodes.filter(s.episodes["episode_id"] == episode).to_dicts()[0]
+
+
+def test_nan_and_infinite_samples_are_nulled_and_counted(synthetic_episode, tmp_path: Path):
+    def poison(role, k, msg):
+        if role == "wrench" and k == 2:
+            msg["wrench"]["force"]["x"] = float("nan")
+        if role == "tactile_left" and k == 1:
+            data = np.frombuffer(msg["data"], "<f4").copy()
+            data[5] = np.inf
+            msg["data"] = data.tobytes()
+        if role == "ee_pose" and k == 3:
+            msg["pose"]["orientation"] = {"x": 0.0, "y": 0.0, "z": 0.0, "w": 0.0}
+        if role == "points" and k == 0:
+            xyz = np.frombuffer(msg["data"], "<f4").reshape(-1, 3).copy()
+            xyz[:100] = np.nan
+            xyz[100:150] = 0.0
+            msg["data"] = xyz.tobytes()
+        return msg
+
+    path = synthetic_episode(tmp_path, "poisoned", frames=5, mutate=poison)
+    report = ingest([path], tmp_path / "store", load_ingest_config(), workers=1)
+    assert report.ok
+    f = open_store(report.store).frames()
+    assert f.present["wrench"].tolist() == [True, True, False, True, True]
+    assert f.present["tactile"].tolist() == [True, False, True, True, True]
+    assert f.present["rotation"].tolist() == [True, True, True, False, True]
+    assert np.isfinite(f.wrench).all() and np.isfinite(f.tactile).all()
+    assert not f.wrench[2].any()  # missing values are zeros
+    q = _quality(report, "poisoned")
+    assert q["nan_repaired"] == 3
+    assert (q["missing_wrench"], q["missing_tactile_left"], q["missing_rotation"]) == (1, 1, 1)
+    s = open_store(report.store)
+    table = pq.read_table(s.path / s.episodes["chunk"][0], columns=["points_in_crop"])
+    assert table["points_in_crop"].to_pylist()[0] == 1500 - 150  # NaN and zero points removed
+
+
+def test_out_of_order_and_repeated_stamps_are_reordered_and_counted(synthetic_episode,
+                                                                    tmp_path: Path):
+    t0 = 1_767_225_600_000_000_000
+    sent: dict[int, float] = {}
+
+    def shuffle(role, k, msg):
+        if role == "wrench":
+            # message 1 carries stamp 2 and message 2 stamp 1 (a late message), message 4
+            # repeats stamp 3
+            stamp = {1: 2, 2: 1, 4: 3}.get(k, k)
+            msg["wrench"]["force"]["x"] = float(10 * k)
+            sent.setdefault(stamp, float(10 * k))
+            return _set_stamp(msg, t0 + stamp * 100_000_000)
+        if role == "points" and k in (1, 2):  # clouds also arrive swapped
+            return _set_stamp(msg, t0 + (3 - k) * 100_000_000)
+        return msg
+
+    path = synthetic_episode(tmp_path, "shuffled", frames=5, mutate=shuffle)
+    report = ingest([path], tmp_path / "store", load_ingest_config(), workers=1)
+    f = open_store(report.store).frames()
+    assert np.all(np.diff(f.time_ns) > 0)
+    assert f.present["wrench"].tolist() == [True, True, True, True, False]
+    np.testing.assert_array_equal(f.wrench[:4, 0], [sent[0], sent[1], sent[2], sent[3]])
+    assert _quality(report, "shuffled")["out_of_order"] == 2 + 1
+
+
+def test_sparse_and_empty_clouds_are_resampled_or_dropped(synthetic_episode, tmp_path: Path):
+    def thin(role, k, msg):
+        if role == "points" and k in (1, 3):
+            xyz = np.frombuffer(msg["data"], "<f4").reshape(-1, 3).copy()
+            xyz[(300 if k == 1 else 10):, 2] = 5.0  # outside the crop: 300, or 10, remain
+            msg["data"] = xyz.tobytes()
+        if role == "points" and k == 4:
+            return None  # lost on the way
+        return msg
+
+    path = synthetic_episode(tmp_path, "sparse", frames=6, mutate=thin)
+    report = ingest([path], tmp_path / "store", load_ingest_config(), workers=1)
+    s = open_store(report.store)
+    f = s.frames()
+    t0 = 1_767_225_600_000_000_000
+    assert ((f.time_ns - t0) // 100_000_000).tolist() == [0, 1, 2, 5]  # 3 too sparse, 4 lost
+    assert f.points.shape == (4, 1024, 3)
+    q = _quality(report, "sparse")
+    assert q["resampled_frames"] == 1 and q["dropped_frames"] == 2
+    table = pq.read_table(
+        s.path / s.episodes["chunk"][0], columns=["points_resampled", "points_in_crop"])
+    assert table["points_resampled"].to_pylist() == [False, True, False, False]
+    assert table["points_in_crop"].to_pylist()[1] == 300
+    assert len(np.unique(f.points[1], axis=0)) == 300  # every in-crop point kept once
+
+
+def test_zero_stamps_fall_back_to_log_time(synthetic_episode, tmp_path: Path):
+    def unstamped(role, k, msg):
+        return _set_stamp(msg, 0) if role == "wrench" else msg
+
+    path = synthetic_episode(tmp_path, "unstamped", frames=4, mutate=unstamped)
+    report = ingest([path], tmp_path / "store", load_ingest_config(), workers=1)
+    s = open_store(report.store)
+    assert s.frames().present["wrench"].all()
+    skew = pq.read_table(
+        s.path / s.episodes["chunk"][0], columns=["skew_wrench_ns"])["skew_wrench_ns"]
+    assert skew.to_pylist() == [2_000_000] * 4  # log time is 2 ms after the grid
+
+
+def test_a_killed_ingest_leaves_the_previous_store_readable(tiny_recording: Path,
+                                                            tmp_path: Path):
+    root = tmp_path / "store"
+    ingest(sorted(tiny_recording.glob("seen-0000[0-2].*")), root, load_ingest_config(),
+           workers=1)
+    before = open_store(root).frames().points.copy()
+    script = textwrap.dedent(f"""
+        import os, signal
+        from pathlib import Path
+        from ingest import ingest, load_ingest_config
+
+        def progress(done, total, frames):
+            if done == 3:  # mid-run: chunks of the new version are being written
+                os.kill(os.getpid(), signal.SIGKILL)
+
+        ingest([Path({str(tiny_recording)!r})], Path({str(root)!r}), load_ingest_config(),
+               workers=1, progress=progress)
+    """)
+    proc = subprocess.run([sys.executable, "-c", script], capture_output=True, timeout=120)
+    assert proc.returncode == -signal.SIGKILL, proc.stderr.decode()
+    leftovers = [p.name for p in (root / "versions").iterdir() if p.name.startswith(".tmp-")]
+    assert leftovers  # the half-written version was never published ...
+    s = open_store(root)  # ... and `current` still names the complete old one
+    assert s.version == 1 and len(s.episodes) == 3
+    np.testing.assert_array_equal(s.frames().points, before)
+    report = ingest([tiny_recording], root, load_ingest_config(), workers=1)
+    assert report.version == 2 and len(report.added) == 12
+    assert not [p for p in (root / "versions").iterdir() if p.name.startswith(".tmp-")]
+
+
+def test_a_second_writer_is_refused(tmp_path: Path, synthetic_episode):
+    path = synthetic_episode(tmp_path, GOOD)
+    root = tmp_path / "store"
+    with write_lock(root), pytest.raises(DataError, match="another ingest"):
+        ingest([path], root, load_ingest_config(), workers=1)
+    assert ingest([path], root, load_ingest_config(), workers=1).version == 1
+
+
+def test_failed_report_lists_and_temporaries_are_skipped(tiny_recording: Path, tmp_path: Path):
+    data = _data(tiny_recording, tmp_path)
+    (data / "bad.mcap").write_bytes(b"junk" * 100)
+    (data / ".tmp-0a1b2c3d-half.mcap").write_bytes(b"half-written")  # skipped by name
+    report = ingest([data], tmp_path / "store", load_ingest_config(), workers=1)
+    assert not report.ok and [f.path for f in report.failed] == [str((data / "bad.mcap")
+                                                                    .resolve())]
+    meta = json.loads((tmp_path / "store" / "current" / "dataset.json").read_text())
+    assert [s["episode_id"] for s in meta["sources"]] == [GOOD]
+    assert (tmp_path / "store" / "current").is_symlink()

@@ -34,6 +34,8 @@ WORKSPACE = 0.13
 """Contacts and objects are placed within this distance (m) of the table centre."""
 PENETRATION = 5e-4
 """Interpenetration (m) tolerated by the collision checks."""
+PLACEMENTS = 12
+"""Placements tried per grasp and contact feature before drawing new ones."""
 
 
 @dataclass(frozen=True)
@@ -318,29 +320,56 @@ def _draw(scenario: str, object_name: str, object_set: str, physics: PhysicsConf
     support = sample_support(obj, kind, rng, grasp.approach_in_object())
     if support is None:
         raise _RejectedError
-    base_rot = Rotation.from_rotvec(face.normal * rng.uniform(0, 2 * np.pi)).as_matrix() @ _align(
-        support.direction, -face.normal)
+    hover = scenario == "hover"
+    scen = Scenario(
+        kind="none" if hover else ("chain" if scenario == "chain" else kind),
+        surface_kind="none" if hover else surface_kind, scenario=scenario, obj=obj, grasp=grasp,
+        env=env, annotation=np.zeros((0, 3)), target=np.zeros(3), physics=physics,
+        base_rot=np.eye(3), base_pos=np.zeros(3), pivot=np.zeros(3), normal=face.normal,
+        axes=[], region=support.region, loads=Loads.draw(face.normal, physics, rng),
+        gap=rng.uniform(*physics.hover_gap_mm) * 1e-3 if hover else 0.0,
+    )
+    for _ in range(PLACEMENTS):
+        try:
+            region_w = _place(scen, support, face, times, rng)
+        except _RejectedError:
+            continue
+        if not hover:
+            scen.annotation = np.concatenate([_annotate(region_w, kind, rng),
+                                              _annotate(chain_region, "patch", rng)])
+        return scen
+    raise _RejectedError
+
+
+def _yaw(normal: np.ndarray, approach: np.ndarray, rng: np.random.Generator) -> float:
+    """Rotation (rad) about a face's normal for the tool: any on a table top; on a side face,
+    the gripper turned to come from above (a real arm would), give or take 30 degrees."""
+    if abs(normal[2]) > 0.9:
+        return float(rng.uniform(0, 2 * np.pi))
+    flat = approach - (approach @ normal) * normal
+    down = np.array([0.0, 0.0, -1.0])
+    down = down - (down @ normal) * normal
+    best = np.arctan2(normal @ np.cross(flat, down), flat @ down)
+    return float(best + rng.normal(0.0, np.deg2rad(30.0)))
+
+
+def _place(scen: Scenario, support: Support, face: Surface, times: np.ndarray,
+           rng: np.random.Generator) -> np.ndarray:
+    """Put the support feature on ``face`` at a random spot: sets the pose and the motion of
+    ``scen`` and returns the contact region in the world; rejects collisions."""
+    align = _align(support.direction, -face.normal)
+    yaw = _yaw(face.normal, align @ scen.grasp.approach_in_object(), rng)
+    base_rot = Rotation.from_rotvec(face.normal * yaw).as_matrix() @ align
     contact = _sample_on_face(face, rng)
     base_pos = contact - base_rot @ support.anchor
     region_w = support.region @ base_rot.T + base_pos
     if not face.inside(region_w, margin=0.004).all():
         raise _RejectedError
-    hover = scenario == "hover"
-    gap = rng.uniform(*physics.hover_gap_mm) * 1e-3 if hover else 0.0
-    axes = _motion_axes(support, base_rot, face.normal, physics, rng)
-    scen = Scenario(
-        kind="none" if hover else ("chain" if scenario == "chain" else kind),
-        surface_kind="none" if hover else surface_kind, scenario=scenario, obj=obj, grasp=grasp,
-        env=env, annotation=np.zeros((0, 3)), target=contact, physics=physics,
-        base_rot=base_rot, base_pos=base_pos, pivot=contact, normal=face.normal, axes=axes,
-        region=support.region, loads=Loads.draw(face.normal, physics, rng), gap=gap,
-    )
+    scen.base_rot, scen.base_pos, scen.pivot, scen.target = base_rot, base_pos, contact, contact
+    scen.axes = _motion_axes(support, base_rot, face.normal, scen.physics, rng)
     _keep_feature(scen, support, times)
     _check_clear(scen, times)
-    if not hover:
-        scen.annotation = np.concatenate([_annotate(region_w, kind, rng),
-                                          _annotate(chain_region, "patch", rng)])
-    return scen
+    return region_w
 
 
 def _motion_axes(support: Support, base_rot: np.ndarray, normal: np.ndarray,

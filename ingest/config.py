@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from record.contract import NOMINAL_RATE_HZ, stream
+from record.contract import NOMINAL_RATE_HZ, STREAMS, stream
 from store.config import from_mapping, load_toml, merge, to_dict
 from store.schema import NUM_POINTS
 
@@ -27,7 +27,7 @@ __all__ = [
     "load_ingest_config",
 ]
 
-ROLES = ("points", "ee_pose", "wrench", "tactile_left", "tactile_right")
+ROLES = tuple(s.role for s in STREAMS)
 """Stream roles of the recording contract, in its order; ``points`` is the reference stream."""
 
 

@@ -91,6 +91,51 @@ def record(
           f"{rate:.0f} frames/s) into {summary.out}; {summary.bytes / 1e6:.1f} MB in all")
 
 
+@app.command()
+def ingest(
+    inputs: Annotated[list[Path], typer.Argument(help="Recording folders or files: .mcap files, "
+                                                 "rosbag2 folders, annotation sidecars.")],
+    store: Annotated[Path, typer.Option(help="Store folder (created if missing).")],
+    config: Annotated[Path | None, typer.Option(
+        help="TOML: topic mapping, sync, crop, sampling (default: configs/ingest).")] = None,
+    seed: Seed = 0,
+    workers: Workers = 0,
+) -> None:
+    """Turn robot logs + contact annotations into a new version of the Parquet episode store.
+
+    Files that cannot be ingested are reported one line each; the others are still ingested
+    and the exit code is 1.
+    """
+    from rich.console import Console
+
+    from ingest import ingest as run_ingest
+    from ingest import load_ingest_config
+
+    cfg = load_ingest_config(config)
+    with _progress("ingest", "frames") as update:
+        report = run_ingest(inputs, store, cfg, seed=seed, workers=workers,
+                            progress=lambda d, t, f: update(d, t, f"{f}"))
+    Console().print(report.summary_table())
+    _echo(report.message)
+    for failure in report.failed:
+        typer.echo(f"error: {failure.message}", err=True)
+    if not report.ok:
+        raise typer.Exit(1)
+
+
+@app.command()
+def info(store: Annotated[Path, typer.Argument(help="Store folder or one of its versions.")]
+         ) -> None:
+    """Episodes and frames per split and subset (the paper's Table I) and quality figures."""
+    from rich.console import Console
+
+    from store import describe, open_store
+
+    console = Console()
+    for table in describe(open_store(store)):
+        console.print(table)
+
+
 def main(argv: list[str] | None = None) -> None:
     """Console entry point: run the app, turning expected faults into one-line errors.
 

@@ -1,0 +1,256 @@
+"""Forward latency of UNIC per missing-modality condition (Table V) and training frames/s.
+
+    python bench/model_latency.py                      # default model, 2 threads
+    python bench/model_latency.py --compile            # also torch.compile (≈35 s per condition)
+    python bench/model_latency.py --sweep              # latency and training speed of other sizes
+    python bench/model_latency.py --json out.json
+
+Batch 1, 1,024 points, mean of 100 passes after 20 warm-up passes, per condition. The machine is
+often shared with other jobs, and interference only ever adds time: every variant is timed in
+``--rounds`` interleaved rounds, and the fastest round (the quiet-machine figure) and the median
+round are reported, with the ratio of the fastest to the eager baseline's fastest, measured in
+the same process. Variants:
+
+- ``eager``: the model in eval mode under ``torch.no_grad``, every encoder run and the missing
+  modality's tokens replaced by the mask token (the training-time code path);
+- ``inference_mode``: the same under ``torch.inference_mode``;
+- ``skip``: the encoders of the missing modalities not run at all (same output);
+- ``concat_head``: ``skip`` with the head's first layer on ``concat(g, xyz)`` (B, M, D + 3), as
+  the paper draws it, instead of ``W_g g + W_x xyz``;
+- ``trace_freeze``: ``skip`` traced by TorchScript and frozen (the inference API's fast path);
+- ``trace_optimized``: that plus ``torch.jit.optimize_for_inference`` (oneDNN rewrites);
+- ``estimator``: ``ContactEstimator.predict`` end to end (input checks, numpy in and out);
+- ``compile`` (with ``--compile``): ``torch.compile`` of ``skip``.
+
+Weights are random (latency does not depend on them); ``--checkpoint`` times a trained model.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import platform
+import statistics
+import time
+import warnings
+from collections.abc import Callable
+from pathlib import Path
+
+import torch
+import torch.nn.functional as F
+
+from store.schema import CONDITIONS
+from unic.config import METHODS, TrainConfig, method_model
+from unic.infer import ContactEstimator, Skipping
+from unic.model import MODALITY_NAMES, UNIC, ModelConfig, SamplingHead
+
+SHAPES = {"points": (1024, 3), "rotation": (4,), "wrench": (6,), "tactile": (2, 7, 9, 2)}
+SWEEP = {
+    "w32-t4": {"width": 32, "tokens": 4, "tactile_width": 16, "pointnet": (32, 64),
+               "head_hidden": (32, 32), "state_hidden": 32},
+    "w64-t4": {"tokens": 4},
+    "w64-t8 (default)": {},
+    "w64-t8-pn32": {"pointnet": (32, 64), "head_hidden": (32, 32)},
+    "w96-t8": {"width": 96, "pointnet": (64, 128), "head_hidden": (96, 96)},
+}
+
+
+def machine() -> str:
+    cpu = platform.processor() or platform.machine()
+    try:
+        with Path("/proc/cpuinfo").open() as fh:
+            cpu = next(line.split(":", 1)[1].strip() for line in fh if "model name" in line)
+    except (OSError, StopIteration):
+        pass
+    return (f"{cpu}, {os.cpu_count()} logical CPUs, torch {torch.__version__}, "
+            f"{torch.get_num_threads()} threads, load average {os.getloadavg()[0]:.2f}")
+
+
+def frame(batch: int = 1, seed: int = 0) -> dict[str, torch.Tensor]:
+    g = torch.Generator().manual_seed(seed)
+    q = torch.randn(batch, 4, generator=g)
+    return {"points": torch.rand(batch, 1024, 3, generator=g) * 0.4 + 0.3,
+            "rotation": q / q.norm(dim=1, keepdim=True),
+            "wrench": torch.randn(batch, 6, generator=g),
+            "tactile": torch.randn(batch, 2, 7, 9, 2, generator=g) * 0.2,
+            "present": torch.ones(batch, 4, dtype=torch.bool)}
+
+
+class ConcatHead(SamplingHead):
+    """The head's first layer on the broadcast concatenation, for comparison only."""
+
+    def forward(self, g: torch.Tensor, xyz: torch.Tensor) -> torch.Tensor:
+        weight = torch.cat([self.global_in.weight, self.point_in.weight], 1)  # (H, D + 3)
+        x = torch.cat([g[:, None].expand(-1, xyz.shape[1], -1), xyz], -1)  # (B, M, D + 3)
+        h = F.linear(x, weight, self.global_in.bias)  # (B, M, H)
+        return self.mlp(F.relu(h)).squeeze(-1)  # (B, M)
+
+
+def mean_ms(fn: Callable[[], object], passes: int, warmup: int = 20) -> float:
+    for _ in range(warmup):
+        fn()
+    tic = time.perf_counter()
+    for _ in range(passes):
+        fn()
+    return (time.perf_counter() - tic) / passes * 1e3
+
+
+def variants(model: UNIC, removed: tuple[str, ...], compile_: bool
+             ) -> dict[str, Callable[[], object]]:
+    x = frame()
+    for name in removed:
+        x["present"][:, MODALITY_NAMES.index(name)] = False
+    args = tuple(x[k] for k in ("points", "rotation", "wrench", "tactile", "present"))
+    concat = UNIC(model.cfg, SHAPES).eval()
+    concat.load_state_dict(model.state_dict())
+    concat.head.__class__ = ConcatHead
+    est = ContactEstimator(model)
+    given = {k: None if k in removed else x[k][0].numpy()
+             for k in ("rotation", "wrench", "tactile")}
+    fast = est._trace(args, removed)  # the estimator's fast module, built once here
+
+    def no_grad(f: Callable[[], object]) -> Callable[[], object]:
+        def run() -> object:
+            with torch.no_grad():
+                return f()
+        return run
+
+    def inference(f: Callable[[], object]) -> Callable[[], object]:
+        def run() -> object:
+            with torch.inference_mode():
+                return f()
+        return run
+
+    with warnings.catch_warnings(), torch.no_grad():
+        warnings.simplefilter("ignore")
+        optimized = torch.jit.optimize_for_inference(torch.jit.freeze(torch.jit.trace(
+            Skipping(model, removed).eval(), args, check_trace=False)))
+    out = {
+        "eager": no_grad(lambda: model(*args)),
+        "inference_mode": inference(lambda: model(*args)),
+        "skip": inference(lambda: model(*args, skip=removed)),
+        "concat_head": inference(lambda: concat(*args, skip=removed)),
+        "trace_freeze": inference(lambda: fast(*args)),
+        "trace_optimized": inference(lambda: optimized(*args)),
+        "estimator": lambda: est.predict(x["points"][0].numpy(), **given),
+    }
+    if compile_:
+        compiled = torch.compile(Skipping(model, removed).eval())
+        with torch.inference_mode():
+            compiled(*args)
+        out["compile"] = inference(lambda: compiled(*args))
+    with torch.inference_mode():
+        ref = model(*args)
+        for name in ("skip", "concat_head", "trace_freeze", "trace_optimized"):
+            err = (out[name]() - ref).abs().max().item()
+            assert err < 1e-4, f"{name} differs from eager by {err}"
+    return out
+
+
+def latency(model: UNIC, passes: int, rounds: int, compile_: bool) -> list[dict]:
+    rows = []
+    for cond in CONDITIONS:
+        fns = variants(model, cond.removed, compile_)
+        times: dict[str, list[float]] = {k: [] for k in fns}
+        for _ in range(rounds):
+            for name, fn in fns.items():
+                times[name].append(mean_ms(fn, passes))
+        base = min(times["eager"])
+        for name, ts in times.items():
+            rows.append({"condition": cond.name, "variant": name, "mean_ms": min(ts),
+                         "median_round_ms": statistics.median(ts), "ratio": min(ts) / base})
+    return rows
+
+
+def train_speed(cfg: ModelConfig, batch: int, steps: int, rounds: int = 3) -> float:
+    """Training frames/s (fastest of ``rounds`` windows of ``steps`` steps): forward, MSE or
+    Chamfer loss, backward, AdamW step."""
+    torch.manual_seed(0)
+    model = UNIC(cfg, SHAPES).train()
+    opt = torch.optim.AdamW(model.parameters(), lr=1e-3)
+    x = frame(batch)
+    labels = torch.rand(batch, 1024) * 2 - 1
+    targets = torch.rand(batch, cfg.regression_points, 3)
+    g = torch.Generator().manual_seed(0)
+
+    def step() -> None:
+        out = model(x["points"], x["rotation"], x["wrench"], x["tactile"], x["present"],
+                    generator=g)
+        if cfg.head == "sampling":
+            loss = F.mse_loss(out, labels)
+        else:
+            d = torch.cdist(out, targets).square()
+            loss = d.amin(2).mean() + d.amin(1).mean()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+
+    for _ in range(3):
+        step()
+    best = math.inf
+    for _ in range(rounds):
+        tic = time.perf_counter()
+        for _ in range(steps):
+            step()
+        best = min(best, time.perf_counter() - tic)
+    return batch * steps / best
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--passes", type=int, default=100)
+    p.add_argument("--rounds", type=int, default=10)
+    p.add_argument("--batch", type=int, default=32, help="training batch size")
+    p.add_argument("--steps", type=int, default=20, help="training steps timed")
+    p.add_argument("--checkpoint", help="time this trained model instead of random weights")
+    p.add_argument("--compile", action="store_true", help="also time torch.compile")
+    p.add_argument("--sweep", action="store_true", help="also time other model sizes")
+    p.add_argument("--json", help="write the figures to this file")
+    args = p.parse_args()
+    torch.set_num_threads(args.threads)
+    print(machine())
+    model = (ContactEstimator.load(args.checkpoint).model if args.checkpoint
+             else UNIC(ModelConfig(), SHAPES)).eval()
+    print(f"model: {sum(p.numel() for p in model.parameters()):,} parameters, "
+          f"{model.cfg}")
+    rows = latency(model, args.passes, args.rounds, args.compile)
+    names = list(dict.fromkeys(r["variant"] for r in rows))
+    print(f"\nbatch-1 forward latency, ms (ratio to eager): fastest of {args.rounds} rounds "
+          f"of {args.passes} passes [median round]")
+    print(f"{'condition':<18}" + "".join(f"{n:>18}" for n in names))
+    for cond in CONDITIONS:
+        cells = {r["variant"]: r for r in rows if r["condition"] == cond.name}
+        print(f"{cond.name:<18}" + "".join(
+            f"{cells[n]['mean_ms']:>10.3f} ({cells[n]['ratio']:.2f})" for n in names))
+        print(f"{'':<18}" + "".join(f"{'[' + format(cells[n]['median_round_ms'], '.3f') + ']':>18}"
+                                    for n in names))
+    speed = {m: train_speed(method_model(TrainConfig(), m), args.batch, args.steps)
+             for m in METHODS}
+    print(f"\ntraining frames/s (batch {args.batch}): "
+          + ", ".join(f"{m} {v:.0f}" for m, v in speed.items()))
+    sweep = []
+    if args.sweep:
+        print("\nmodel sizes: eager/frozen batch-1 latency (all modalities), training fr/s")
+        for name, over in SWEEP.items():
+            cfg = ModelConfig(**over)
+            m = UNIC(cfg, SHAPES).eval()
+            fns = variants(m, (), False)
+            eager = min(mean_ms(fns["eager"], args.passes) for _ in range(args.rounds))
+            fast = min(mean_ms(fns["trace_freeze"], args.passes) for _ in range(args.rounds))
+            fps = train_speed(cfg, args.batch, args.steps)
+            params = sum(q.numel() for q in m.parameters())
+            sweep.append({"size": name, "params": params, "eager_ms": eager, "fast_ms": fast,
+                          "train_fps": fps})
+            print(f"  {name:<18} {params:>8,} params  eager {eager:.3f} ms  "
+                  f"frozen {fast:.3f} ms  train {fps:.0f} fr/s")
+    print(f"\n{machine()}")
+    if args.json:
+        Path(args.json).write_text(json.dumps({"machine": machine(), "latency": rows,
+                                               "train_fps": speed, "sweep": sweep}, indent=1))
+
+
+if __name__ == "__main__":
+    main()

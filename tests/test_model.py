@@ -1,0 +1,119 @@
+"""The UNIC model on tensors built here: shapes, masked fusion, configs of the baselines."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from unic.config import METHODS, TrainConfig, method_model
+from unic.model import MODALITY_NAMES, UNIC, ModelConfig, group_points
+
+SHAPES = {"points": (1024, 3), "rotation": (4,), "wrench": (6,), "tactile": (2, 7, 9, 2)}
+SMALL = ModelConfig(width=32, tokens=4, pointnet=(16, 32), head_hidden=(32,), tactile_width=16)
+
+
+def frames(batch: int, seed: int = 0) -> dict[str, torch.Tensor]:
+    g = torch.Generator().manual_seed(seed)
+    q = torch.randn(batch, 4, generator=g)
+    return {"points": torch.rand(batch, 1024, 3, generator=g) * 0.4 - 0.2,
+            "rotation": q / q.norm(dim=1, keepdim=True),
+            "wrench": torch.randn(batch, 6, generator=g) * 3,
+            "tactile": torch.randn(batch, 2, 7, 9, 2, generator=g) * 0.1,
+            "present": torch.ones(batch, 4, dtype=torch.bool)}
+
+
+def run(model: UNIC, x: dict[str, torch.Tensor], **kw) -> torch.Tensor:
+    return model(x["points"], x["rotation"], x["wrench"], x["tactile"], x["present"], **kw)
+
+
+@pytest.mark.parametrize("method", list(METHODS))
+def test_every_method_builds_and_gives_its_output(method):
+    cfg = method_model(TrainConfig(model=SMALL), method)
+    model = UNIC(cfg, SHAPES).eval()
+    out = run(model, frames(3))
+    if method == "e2e":
+        assert out.shape == (3, cfg.regression_points, 3)
+    else:
+        assert out.shape == (3, 1024) and out.min() >= -1 and out.max() <= 1
+    assert set(model.encoders) == set(cfg.modalities)
+    assert method != "visual" or cfg.modalities == ("points", "rotation")
+
+
+@pytest.mark.parametrize("name", ["rotation", "wrench", "tactile"])
+def test_mask_token_replaces_a_missing_modality(name):
+    torch.manual_seed(0)
+    model = UNIC(SMALL, SHAPES).eval()
+    a, b = frames(2, seed=1), frames(2, seed=1)
+    b[name] = torch.randn_like(b[name]) * 100  # wildly different values of the missing modality
+    col = MODALITY_NAMES.index(name)
+    a["present"][:, col] = b["present"][:, col] = False
+    with torch.no_grad():
+        out_a, out_b = run(model, a), run(model, b)
+        skipped = run(model, frames(2, seed=1), skip=(name,))
+        present = run(model, frames(2, seed=1))
+    assert torch.equal(out_a, out_b)  # independent of the missing modality's values
+    assert torch.equal(out_a, skipped)  # leaving the encoder out gives the same map
+    assert not torch.allclose(out_a, present)  # and the modality does matter when present
+    tokens = model.tokenize({k: model.norm[k](a[k]) for k in model.cfg.modalities}, a["present"])
+    t = model.cfg.tokens
+    block = tokens[:, col * t:(col + 1) * t]  # (B, T, D)
+    assert torch.equal(block, model.mask_token.expand_as(block))
+
+
+def test_missing_is_per_frame():
+    model = UNIC(SMALL, SHAPES).eval()
+    x = frames(2)
+    x["present"][1, MODALITY_NAMES.index("tactile")] = False
+    with torch.no_grad():
+        both = run(model, x)
+        first = run(model, {k: v[:1] for k, v in x.items()})
+    assert torch.allclose(both[:1], first, atol=1e-6)  # frame 0 untouched by frame 1's gap
+
+
+def test_random_masking_replaces_the_configured_share_and_is_seeded():
+    model = UNIC(SMALL, SHAPES).train()
+    tokens = torch.randn(5, 16, SMALL.width)
+    out = model.random_mask(tokens, torch.Generator().manual_seed(3))
+    masked = (out == model.mask_token).all(-1)  # (B, N)
+    assert masked.sum(1).tolist() == [8] * 5  # exactly 50 % of each frame's 16 tokens
+    again = model.random_mask(tokens, torch.Generator().manual_seed(3))
+    assert torch.equal(out, again)
+    g = torch.Generator().manual_seed(4)
+    x = frames(2)
+    assert not torch.equal(run(model, x, generator=g), run(model, x, generator=g))
+
+
+def test_training_output_is_linear_and_eval_output_clamped():
+    model = UNIC(SMALL, SHAPES)
+    with torch.no_grad():
+        model.head.mlp[-1].bias.fill_(5.0)
+        x = frames(1)
+        assert run(model.train(), x, generator=torch.Generator()).min() > 1
+        assert (run(model.eval(), x) == 1).all()
+
+
+def test_split_first_head_layer_equals_the_concatenation():
+    model = UNIC(SMALL, SHAPES).eval()
+    g, xyz = torch.randn(2, SMALL.width), torch.randn(2, 1024, 3)
+    head = model.head
+    weight = torch.cat([head.global_in.weight, head.point_in.weight], 1)  # (H, D + 3)
+    cat = torch.cat([g[:, None].expand(-1, 1024, -1), xyz], -1)  # (B, M, D + 3)
+    h = torch.relu(cat @ weight.T + head.global_in.bias)
+    assert torch.allclose(head(g, xyz), head.mlp(h).squeeze(-1), atol=1e-5)
+
+
+def test_group_points_partitions_the_cloud_independent_of_order():
+    xyz = torch.rand(2, 500, 3)
+    w = group_points(xyz, 6)  # (B, G, M)
+    assert w.shape == (2, 6, 500)
+    assert torch.allclose(w.sum(-1), torch.ones(2, 6))  # each row averages its cell
+    assert torch.equal((w > 0).sum(1), torch.ones(2, 500, dtype=torch.long))  # one cell/point
+    perm = torch.randperm(500)
+    assert torch.allclose(w[:, :, perm], group_points(xyz[:, perm], 6))
+
+
+@pytest.mark.parametrize("bad", [{"width": 30, "heads": 4}, {"mask_ratio": 1.0},
+                                 {"modalities": ("rotation",)}, {"modalities": ("points", "x")}])
+def test_invalid_model_configs_are_refused(bad):
+    with pytest.raises(ValueError):
+        ModelConfig(**bad)

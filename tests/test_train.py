@@ -1,0 +1,159 @@
+"""Training on the tiny store: every method learns, runs resume exactly, torchrun works."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import polars as pl
+import pytest
+import torch
+from safetensors.torch import load_file
+
+from store import open_store
+from store.errors import CheckpointError, ConfigError
+from store.schema import SUBSETS
+from unic.checkpoint import CHECKPOINT
+from unic.config import METHODS, load_train_config, parse_overrides, resolve
+from unic.infer import ContactEstimator
+from unic.labels import LabelConfig
+from unic.train import EpochEvent, run_dir, train_runs
+from unic.validate import evaluate_frames, evaluate_grid, load_validation
+
+TINY = load_train_config("tiny")
+
+
+@pytest.fixture(scope="module")
+def runs(tiny_store: Path, tmp_path_factory: pytest.TempPathFactory):
+    out = tmp_path_factory.mktemp("runs")
+    results = train_runs(tiny_store, list(METHODS), [0], out, TINY, progress=False)
+    return out, {r.method: r for r in results}
+
+
+@pytest.mark.parametrize("method", list(METHODS))
+def test_every_method_trains_and_its_loss_falls(runs, method):
+    out, results = runs
+    r = results[method]
+    assert len(r.losses) == TINY.epochs
+    assert r.losses[-1] < 0.5 * r.losses[0], r.losses
+    folder = run_dir(out, method, 0)
+    assert r.run_dir == folder
+    for name in ("config.json", CHECKPOINT, "log.parquet", "loss.parquet", "summary.parquet"):
+        assert (folder / name).is_file(), name
+    config = json.loads((folder / "config.json").read_text())
+    assert config["method"] == method and config["seed"] == 0
+    assert config["store"]["version"] == open_store(config["store"]["path"]).version
+    assert {"git_commit", "packages"} <= set(config["provenance"])
+    log = pl.read_parquet(folder / "log.parquet")
+    assert log.columns == ["epoch", "step", "objects", "subset", "condition", "metric", "value",
+                           "n_frames"]
+    assert sorted(set(log["epoch"])) == [6, 12]  # val_every = 6
+    assert r.summary["validations"].max() == TINY.val_last_k
+
+
+def test_baselines_get_their_own_metric_grid(runs):
+    _, results = runs
+    conditions = {m: set(r.summary["condition"]) for m, r in results.items()}
+    assert conditions["unic"] == {"all", "no_rotation", "no_tactile", "no_wrench",
+                                  "no_wrench_tactile"}
+    assert conditions["visual"] == {"all", "no_rotation"}  # nothing else to remove
+    assert "noncontact_mae" not in set(results["e2e"].summary["metric"])
+    assert set(results["unic"].summary["subset"]) == set(SUBSETS)
+
+
+def test_validation_grid_and_frames_agree(runs, tiny_store):
+    out, _ = runs
+    est = ContactEstimator.load(run_dir(out, "unic", 0))
+    val = load_validation(open_store(tiny_store), LabelConfig(**TINY_LABELS))
+    grid = evaluate_grid(est.model, val)
+    frames = evaluate_frames(est.model, val)
+    assert len(frames) == 5 * len(val)
+    row = grid.filter((pl.col("objects") == "seen") & (pl.col("subset") == "all_contact")
+                      & (pl.col("condition") == "all") & (pl.col("metric") == "chamfer_mm"))
+    picked = frames.filter((pl.col("objects") == "seen") & pl.col("all_contact")
+                           & (pl.col("condition") == "all"))["chamfer_mm"].drop_nans()
+    assert row["n_frames"][0] == len(picked)
+    assert row["value"][0] == pytest.approx(picked.mean(), rel=1e-5)
+    assert grid.equals(evaluate_grid(est.model, open_store(tiny_store),
+                                     labels=LabelConfig(**TINY_LABELS)))
+
+
+TINY_LABELS = {"sigma_mm": TINY.labels.sigma_mm, "scale": TINY.labels.scale}
+
+
+def test_resume_gives_the_uninterrupted_result(tiny_store, tmp_path):
+    cfg = load_train_config("tiny", overrides={"epochs": 4, "val_every": 2})
+    train_runs(tiny_store, ["unic"], [1], tmp_path / "a", cfg, progress=False)
+
+    class StopError(Exception):
+        pass
+
+    def stop(event: EpochEvent) -> None:
+        if event.epoch == 3:
+            raise StopError
+
+    with pytest.raises(StopError):
+        train_runs(tiny_store, ["unic"], [1], tmp_path / "b", cfg, progress=False, on_epoch=stop)
+    with pytest.raises(ConfigError, match="run exists; resume it"):
+        train_runs(tiny_store, ["unic"], [1], tmp_path / "b", cfg, progress=False)
+    train_runs(tiny_store, ["unic"], [1], tmp_path / "b", cfg, resume=True, progress=False)
+    a, b = run_dir(tmp_path / "a", "unic", 1), run_dir(tmp_path / "b", "unic", 1)
+    wa, wb = load_file(str(a / CHECKPOINT)), load_file(str(b / CHECKPOINT))
+    assert wa.keys() == wb.keys()
+    assert all(torch.equal(wa[k], wb[k]) for k in wa), "weights differ after resume"
+    la, lb = pl.read_parquet(a / "log.parquet"), pl.read_parquet(b / "log.parquet")
+    assert la.equals(lb)
+    assert pl.read_parquet(a / "loss.parquet")["loss"].to_list() == \
+        pl.read_parquet(b / "loss.parquet")["loss"].to_list()
+
+
+def test_resume_refuses_another_config(runs, tiny_store):
+    out, _ = runs
+    other = load_train_config("tiny", overrides={"lr": 1e-3, "model": {"width": 32}})
+    with pytest.raises(CheckpointError, match=r"another config \(differs in config.lr, "
+                                              r"config.model.width\)"):
+        train_runs(tiny_store, ["unic"], [0], out, other, resume=True, progress=False)
+
+
+def test_finished_run_resumes_to_its_result(runs, tiny_store):
+    out, results = runs
+    again = train_runs(tiny_store, ["visual"], [0], out, TINY, resume=True, progress=False)
+    assert again[0].losses == results["visual"].losses
+    assert again[0].summary.equals(results["visual"].summary)
+
+
+def test_debug_shrinks_a_run(tiny_store, tmp_path):
+    cfg = load_train_config("bench", overrides={"debug": True, "batch_size": 4})
+    assert resolve(cfg, "unic").epochs == 2
+    train_runs(tiny_store, ["visual"], [0], tmp_path, cfg, progress=False)
+    loss = pl.read_parquet(run_dir(tmp_path, "visual", 0) / "loss.parquet")
+    assert loss["step"].to_list() == [3, 6]
+
+
+def test_torchrun_two_processes(tiny_store, tmp_path):
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node",
+           "2", "-m", "unic.train", "--store", str(tiny_store), "--out", str(tmp_path),
+           "--method", "unic", "--preset", "tiny", "--debug", "--no-progress"]
+    done = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr[-3000:]
+    folder = run_dir(tmp_path, "unic", 0)
+    loss = pl.read_parquet(folder / "loss.parquet")
+    assert loss["epoch"].to_list() == [1, 2]
+    assert (folder / CHECKPOINT).is_file() and (folder / "summary.parquet").is_file()
+
+
+def test_config_errors_name_the_problem(tiny_store, tmp_path):
+    with pytest.raises(ConfigError, match=r"unknown key 'model\.depth'"):
+        load_train_config(overrides={"model": {"depth": 3}})
+    with pytest.raises(ConfigError, match="unknown train preset 'huge'"):
+        load_train_config("huge")
+    with pytest.raises(ConfigError, match="mask_ratio must lie in"):
+        load_train_config(overrides=parse_overrides(["model.mask_ratio=1.5"]))
+    with pytest.raises(ConfigError, match="unknown method 'gpt'"):
+        train_runs(tiny_store, ["gpt"], [0], tmp_path, TINY, progress=False)
+    assert parse_overrides(["model.width=32", "device=cpu", "betas=[0.9, 0.95]"]) == \
+        {"model": {"width": 32}, "device": "cpu", "betas": [0.9, 0.95]}

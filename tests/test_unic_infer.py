@@ -1,0 +1,143 @@
+"""The inference API: same map as the evaluation path, clear errors for bad frames and files."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from safetensors.torch import load_file, save_file
+
+from store import open_store
+from store.errors import CheckpointError, DataError
+from store.schema import condition
+from unic import ContactEstimator, InputError
+from unic.checkpoint import CHECKPOINT, build_model, read_checkpoint
+from unic.config import load_train_config
+from unic.model import ModelConfig
+from unic.train import run_dir, train_runs
+from unic.validate import load_validation, predict
+
+
+@pytest.fixture(scope="module")
+def run(tiny_store: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A debug-trained UNIC run on the tiny store."""
+    out = tmp_path_factory.mktemp("infer-runs")
+    cfg = load_train_config("tiny", overrides={"debug": True})
+    train_runs(tiny_store, ["unic"], [0], out, cfg, progress=False)
+    return run_dir(out, "unic", 0)
+
+
+@pytest.fixture(scope="module")
+def val(tiny_store: Path, run: Path):
+    labels = ContactEstimator.load(run).checkpoint.train_config().labels
+    return load_validation(open_store(tiny_store), labels)
+
+
+@pytest.mark.parametrize("fast", [True, False])
+@pytest.mark.parametrize("cond", ["all", "no_tactile", "no_wrench_tactile"])
+def test_estimator_gives_the_evaluation_map(run, val, fast, cond):
+    est = ContactEstimator.load(run, fast=fast)
+    c = condition(cond)
+    expected = predict(est.model, val, c)  # (F, M)
+    x = {k: v.numpy() for k, v in val.inputs.items()}
+    given = {k: None if k in c.removed else x[k] for k in ("rotation", "wrench", "tactile")}
+    # Frames where the store lacks a modality: pass that frame alone with the modality missing.
+    full = x["present"].all(1)
+    pred = est.predict(x["points"][full], **{k: v if v is None else v[full]
+                                             for k, v in given.items()})
+    torch.testing.assert_close(torch.from_numpy(pred.affordance), expected[full],
+                               atol=1e-5, rtol=0)
+    for i in np.flatnonzero(~full)[:3]:
+        gaps = [m for m, ok in zip(("points", "rotation", "wrench", "tactile"), x["present"][i],
+                                   strict=True) if not ok]
+        one = est.predict(x["points"][i], missing=gaps, **{
+            k: v if v is None else v[i] for k, v in given.items()})
+        torch.testing.assert_close(torch.from_numpy(one.affordance[0]), expected[i],
+                                   atol=1e-5, rtol=0)
+    assert all((p == x["points"][full][b][pred.affordance[b] > 0]).all()
+               for b, p in enumerate(pred.patches))
+    assert pred.contact.tolist() == [len(p) > 0 for p in pred.patches]
+
+
+def test_single_frame_and_batch_agree(run, val):
+    est = ContactEstimator.load(run)
+    x = {k: v[:2].numpy() for k, v in val.inputs.items()}
+    batch = est.predict(x["points"], x["rotation"], x["wrench"], x["tactile"])
+    one = est.predict(x["points"][1], x["rotation"][1], x["wrench"][1], x["tactile"][1])
+    assert batch.affordance.shape == (2, 1024) and one.affordance.shape == (1, 1024)
+    np.testing.assert_allclose(one.affordance[0], batch.affordance[1], atol=1e-5)
+
+
+def test_rotation_sign_does_not_matter(run, val):
+    est = ContactEstimator.load(run)
+    x = {k: v[0].numpy() for k, v in val.inputs.items()}
+    a = est.predict(x["points"], x["rotation"], x["wrench"], x["tactile"])
+    b = est.predict(x["points"], -x["rotation"], x["wrench"], x["tactile"])
+    np.testing.assert_array_equal(a.affordance, b.affordance)
+
+
+@pytest.mark.parametrize(("change", "message"), [
+    ({"points": np.zeros((512, 3))}, r"points: shape \(512, 3\), expected \(1024, 3\)"),
+    ({"wrench": np.zeros(5)}, r"wrench: shape \(5,\), expected \(6,\)"),
+    ({"tactile": np.zeros((2, 9, 7, 2))}, r"tactile: shape \(2, 9, 7, 2\), expected"),
+    ({"wrench": np.array([0, 0, np.nan, 0, 0, 0])}, "wrench: contains NaN"),
+    ({"points": np.full((1024, 3), np.inf)}, "points: contains NaN or infinity"),
+    ({"rotation": np.array([0.0, 0, 0, 2])}, "rotation: not a unit quaternion"),
+    ({"rotation": "abc"}, "rotation: not a numeric array"),
+    ({"missing": ("sonar",)}, "unknown modality 'sonar'"),
+    ({"points": None}, "points: required"),
+])
+def test_bad_frames_raise_clear_errors(run, val, change, message):
+    est = ContactEstimator.load(run)
+    x = {k: v[0].numpy() for k, v in val.inputs.items() if k != "present"}
+    with pytest.raises(InputError, match=message) as info:
+        est.predict(**{**x, **change})
+    assert isinstance(info.value, ValueError) and isinstance(info.value, DataError)
+
+
+def test_batch_inputs_must_share_the_batch_size(run, val):
+    est = ContactEstimator.load(run)
+    x = {k: v[:3].numpy() for k, v in val.inputs.items() if k != "present"}
+    with pytest.raises(InputError, match=r"wrench: shape \(2, 6\), expected \(3, 6\)"):
+        est.predict(**{**x, "wrench": x["wrench"][:2]})
+
+
+def test_missing_checkpoint(tmp_path):
+    with pytest.raises(CheckpointError, match="checkpoint not found"):
+        ContactEstimator.load(tmp_path / "nothing.safetensors")
+    with pytest.raises(CheckpointError, match="checkpoint not found"):
+        ContactEstimator.load(tmp_path)  # a folder without a checkpoint
+
+
+def test_truncated_checkpoint(run, tmp_path):
+    data = (run / CHECKPOINT).read_bytes()
+    bad = tmp_path / CHECKPOINT
+    bad.write_bytes(data[: len(data) // 2])
+    with pytest.raises(CheckpointError, match="truncated or not a safetensors file"):
+        ContactEstimator.load(bad)
+    bad.write_bytes(b"not a checkpoint at all")
+    with pytest.raises(CheckpointError, match=str(bad)):
+        ContactEstimator.load(bad)
+
+
+def test_foreign_safetensors_file(tmp_path):
+    path = tmp_path / "other.safetensors"
+    save_file({"w": torch.zeros(2)}, str(path))
+    with pytest.raises(CheckpointError, match="not a UNIC checkpoint"):
+        read_checkpoint(path)
+
+
+def test_checkpoint_of_another_architecture(run, tmp_path):
+    ckpt = read_checkpoint(run)
+    with pytest.raises(CheckpointError, match=r"another architecture \(differs in model.width"):
+        build_model(ckpt, ModelConfig(width=128))
+    meta = dict(ckpt.meta)
+    meta["config"] = json.loads(json.dumps(meta["config"]))
+    meta["config"]["model"]["tokens"] = 4  # header claims another config than the weights
+    path = tmp_path / CHECKPOINT
+    save_file(load_file(str(run / CHECKPOINT)), str(path), metadata={"unic": json.dumps(meta)})
+    with pytest.raises(CheckpointError, match=r"weights do not fit the model .*wrong shape"):
+        ContactEstimator.load(path)

@@ -1,0 +1,144 @@
+"""Checkpoints: one safetensors file, tensors plus a JSON header; never pickle.
+
+Every tensor state (model parameters and buffers, the normaliser included, and the optimiser
+moments) is a safetensors tensor: ``model.<name>``, ``optim.<param index>.<key>``. The resolved
+config, the shape table and the scalar training state (epoch, step, optimiser hyperparameters)
+are JSON under the safetensors metadata key ``unic``. One file, published atomically
+(``store.atomic``): a crash leaves the previous checkpoint intact.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import torch
+from safetensors import SafetensorError
+from safetensors.torch import load_file, save_file
+from torch import nn
+
+from store.atomic import atomic_file
+from store.config import from_mapping, to_dict
+from store.errors import CheckpointError, ConfigError
+from unic.config import TrainConfig
+from unic.model import UNIC, ModelConfig
+
+__all__ = ["CHECKPOINT", "FORMAT", "Checkpoint", "build_model", "config_diff", "load_state",
+           "read_checkpoint", "write_checkpoint"]
+
+FORMAT = "unic.checkpoint/1"
+CHECKPOINT = "checkpoint.safetensors"
+"""File name of a run's checkpoint inside its run folder."""
+
+
+class Checkpoint:
+    """A checkpoint read back: ``meta`` (the JSON header) and ``tensors`` (name → tensor)."""
+
+    def __init__(self, path: Path, meta: dict[str, Any], tensors: dict[str, torch.Tensor]):
+        self.path, self.meta, self.tensors = path, meta, tensors
+
+    def section(self, prefix: str) -> dict[str, torch.Tensor]:
+        """The tensors under ``prefix.`` with the prefix removed."""
+        n = len(prefix) + 1
+        return {k[n:]: v for k, v in self.tensors.items() if k.startswith(prefix + ".")}
+
+    def model_config(self) -> ModelConfig:
+        """The architecture the checkpoint declares."""
+        return self.train_config().model
+
+    def train_config(self) -> TrainConfig:
+        """The resolved protocol of the run (method overrides applied): labels, K, ..."""
+        try:
+            return from_mapping(TrainConfig, self.meta["config"], f"{self.path} config")
+        except (KeyError, ConfigError) as exc:
+            raise CheckpointError(f"{self.path}: config unreadable ({exc})") from None
+
+
+def write_checkpoint(path: Path, model: nn.Module, meta: Mapping[str, Any],
+                     optimizer: torch.optim.Optimizer | None = None) -> None:
+    """Write ``model`` (and ``optimizer``) state with the JSON ``meta`` to ``path``, atomically."""
+    tensors = {f"model.{k}": v.detach().contiguous() for k, v in model.state_dict().items()}
+    header = {"format": FORMAT, **meta}
+    if optimizer is not None:
+        state = optimizer.state_dict()
+        for index, slots in state["state"].items():
+            for key, value in slots.items():
+                tensors[f"optim.{index}.{key}"] = torch.as_tensor(value).detach().contiguous()
+        header["optimizer"] = state["param_groups"]
+    with atomic_file(path) as tmp:
+        save_file({k: v.cpu() for k, v in tensors.items()}, str(tmp),
+                  metadata={"unic": json.dumps(header)})
+
+
+def read_checkpoint(path: str | Path) -> Checkpoint:
+    """Read a checkpoint file (or the one in a run folder).
+
+    A missing, truncated or foreign file is a :class:`CheckpointError` naming it.
+    """
+    path = Path(path)
+    if path.is_dir():
+        path = path / CHECKPOINT
+    if not path.is_file():
+        raise CheckpointError(f"{path}: checkpoint not found")
+    try:
+        from safetensors import safe_open
+
+        with safe_open(str(path), framework="pt") as fh:
+            header = (fh.metadata() or {}).get("unic")
+        tensors = load_file(str(path))
+    except (SafetensorError, OSError, ValueError) as exc:
+        raise CheckpointError(f"{path}: truncated or not a safetensors file ({exc})") from None
+    try:
+        meta = json.loads(header) if header else None
+    except json.JSONDecodeError:
+        meta = None
+    if not isinstance(meta, dict) or meta.get("format") != FORMAT:
+        raise CheckpointError(f"{path}: not a UNIC checkpoint (no '{FORMAT}' header)")
+    return Checkpoint(path, meta, tensors)
+
+
+def config_diff(expected: Mapping[str, Any], found: Mapping[str, Any],
+                prefix: str = "") -> list[str]:
+    """Dotted keys whose values differ between two nested config mappings."""
+    keys = sorted(set(expected) | set(found))
+    out: list[str] = []
+    for key in keys:
+        a, b = expected.get(key), found.get(key)
+        if isinstance(a, Mapping) and isinstance(b, Mapping):
+            out += config_diff(a, b, f"{prefix}{key}.")
+        elif a != b:
+            out.append(f"{prefix}{key}")
+    return out
+
+
+def build_model(ckpt: Checkpoint, expected: ModelConfig | None = None) -> UNIC:
+    """The model of a checkpoint, with its weights and normaliser.
+
+    With ``expected``, a checkpoint of another architecture is refused, naming the differing
+    keys; so are state dicts whose tensor names or shapes do not fit the declared config.
+    """
+    cfg = ckpt.model_config()
+    if expected is not None:
+        diff = config_diff(to_dict(expected), to_dict(cfg))
+        if diff:
+            raise CheckpointError(f"{ckpt.path}: checkpoint is of another architecture "
+                                  f"(differs in model.{', model.'.join(diff)})")
+    model = UNIC(cfg, {k: tuple(v) for k, v in ckpt.meta["shapes"].items()})
+    load_state(model, ckpt.section("model"), ckpt.path)
+    return model
+
+
+def load_state(module: nn.Module, state: Mapping[str, torch.Tensor], source: Path) -> None:
+    """``module.load_state_dict`` with a one-line :class:`CheckpointError` on any mismatch."""
+    own = module.state_dict()
+    missing = sorted(set(own) - set(state))
+    unexpected = sorted(set(state) - set(own))
+    wrong = sorted(k for k in set(own) & set(state) if own[k].shape != state[k].shape)
+    if missing or unexpected or wrong:
+        parts = [f"{label}: {', '.join(keys[:4])}{' ...' if len(keys) > 4 else ''}"
+                 for label, keys in (("missing", missing), ("unexpected", unexpected),
+                                     ("wrong shape", wrong)) if keys]
+        raise CheckpointError(f"{source}: weights do not fit the model ({'; '.join(parts)})")
+    module.load_state_dict(state)

@@ -1,0 +1,134 @@
+"""Training configuration: the protocol (:class:`TrainConfig`) and the four methods.
+
+A method is a small set of :class:`~unic.model.ModelConfig` overrides applied on top of the
+protocol's model config (:data:`METHODS`, the one place where the baselines are defined);
+protocols are TOML presets under ``configs/train/`` that override the code defaults here.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from store.config import from_mapping, load_toml, merge, to_dict
+from store.errors import ConfigError
+from unic.labels import LabelConfig
+from unic.model import ModelConfig
+
+__all__ = ["DEBUG", "METHODS", "TrainConfig", "load_train_config", "method_model",
+           "parse_overrides", "resolve"]
+
+METHODS: dict[str, dict[str, Any]] = {
+    "unic": {},
+    "unic_nomask": {"mask_ratio": 0.0},
+    "e2e": {"mask_ratio": 0.0, "head": "regression"},
+    "visual": {"mask_ratio": 0.0, "modalities": ("points", "rotation")},
+}
+"""Method name → overrides of the protocol's model config. ``unic`` keeps the protocol's
+``mask_ratio`` (0.5 by default); the baselines train without masked fusion; ``e2e`` regresses
+L points; ``visual`` sees only the point cloud and the end-effector rotation."""
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """A training protocol. Learning rates per step; the schedule is linear warm-up over
+    ``warmup_epochs`` then cosine decay to ``min_lr`` at the last step. Validation runs every
+    ``val_every`` epochs (and after the last one); the result of a run is the mean of its last
+    ``val_last_k`` validations. ``positive_weight`` is the weight, in the affordance MSE, of
+    the points whose label is positive (the others weigh 1). ``device`` is ``auto`` (CUDA when
+    present, else CPU), ``cpu``, ``cuda`` or ``cuda:N``; ``threads`` = 0 keeps torch's default
+    CPU thread count. ``debug`` shrinks the run (:data:`DEBUG`).
+    """
+
+    model: ModelConfig = field(default_factory=ModelConfig)
+    labels: LabelConfig = field(default_factory=LabelConfig)
+    epochs: int = 20
+    batch_size: int = 32
+    lr: float = 2e-3
+    min_lr: float = 1e-4
+    warmup_epochs: float = 1.0
+    weight_decay: float = 0.01
+    betas: tuple[float, float] = (0.9, 0.99)
+    grad_clip: float = 1.0
+    positive_weight: float = 5.0
+    val_every: int = 2
+    val_last_k: int = 3
+    val_batch_size: int = 32
+    device: str = "auto"
+    threads: int = 0
+    debug: bool = False
+
+    def __post_init__(self) -> None:
+        for name in ("epochs", "batch_size", "val_every", "val_last_k", "val_batch_size"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if not 0 < self.min_lr <= self.lr:
+            raise ValueError(f"need 0 < min_lr <= lr, got min_lr={self.min_lr}, lr={self.lr}")
+        if self.positive_weight <= 0:
+            raise ValueError(f"positive_weight must be positive, got {self.positive_weight}")
+        if self.warmup_epochs < 0 or self.weight_decay < 0 or self.grad_clip < 0:
+            raise ValueError("warmup_epochs, weight_decay and grad_clip must be >= 0")
+        if self.threads < 0:
+            raise ValueError(f"threads must be >= 0, got {self.threads}")
+        if not (self.device in ("auto", "cpu", "cuda") or self.device.startswith("cuda:")):
+            raise ValueError(f"device must be auto, cpu, cuda or cuda:N, got {self.device!r}")
+
+
+DEBUG = {"epochs": 2, "val_every": 1, "val_last_k": 1}
+"""What ``debug = true`` overrides; it also caps every epoch at 3 steps and validation at
+64 frames per object set (see ``unic.train``)."""
+
+
+def load_train_config(preset: str | None = None, path: str | Path | None = None,
+                      overrides: dict[str, Any] | None = None) -> TrainConfig:
+    """Protocol from code defaults, then a preset (``configs/train/<preset>.toml``), then a user
+    TOML file, then overrides (a nested mapping, e.g. ``{"model": {"width": 32}}``)."""
+    from configs import preset_path
+
+    cfg = TrainConfig()
+    if preset:
+        source = preset_path("train", preset)
+        cfg = merge(cfg, load_toml(source), str(source))
+    if path:
+        cfg = merge(cfg, load_toml(path), str(path))
+    if overrides:
+        cfg = merge(cfg, overrides, "command line")
+    return cfg
+
+
+def method_model(cfg: TrainConfig, method: str) -> ModelConfig:
+    """The model config of ``method`` under protocol ``cfg``."""
+    if method not in METHODS:
+        raise ConfigError(f"unknown method {method!r} (methods: {', '.join(METHODS)})")
+    return dataclasses.replace(cfg.model, **METHODS[method])
+
+
+def resolve(cfg: TrainConfig, method: str) -> TrainConfig:
+    """The protocol as one method trains under it: method overrides and ``debug`` applied."""
+    resolved = dataclasses.replace(cfg, model=method_model(cfg, method))
+    return from_mapping(TrainConfig, {**to_dict(resolved), **DEBUG}) if cfg.debug else resolved
+
+
+def parse_overrides(items: list[str]) -> dict[str, Any]:
+    """``["model.width=32", "lr=1e-3"]`` → ``{"model": {"width": 32}, "lr": 0.001}``.
+
+    Values are TOML literals (``true``, ``[1, 2]``, ``"cpu"``); a bare word is a string.
+    """
+    out: dict[str, Any] = {}
+    for item in items:
+        key, sep, text = item.partition("=")
+        if not sep or not key.strip():
+            raise ConfigError(f"override {item!r} is not KEY=VALUE")
+        try:
+            value = tomllib.loads(f"v = {text}")["v"]
+        except tomllib.TOMLDecodeError:
+            value = text
+        *parents, leaf = key.strip().split(".")
+        node = out
+        for part in parents:
+            node = node.setdefault(part, {})
+        node[leaf] = value
+    return out

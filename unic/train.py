@@ -1,0 +1,455 @@
+"""Training: one loop for UNIC and its three baselines, several seeds, exact resume, DDP.
+
+``train_runs`` loads the store's train and val splits once (tensors over the Arrow buffers,
+labels computed once), then trains every (method, seed) into its own run folder::
+
+    OUT/<method>/seed<k>/
+      config.json              resolved config, method, seed, store path and version, provenance
+      checkpoint.safetensors   model + optimiser state, JSON header (config, epoch, step)
+      log.parquet              validation metrics: epoch, step, objects, subset, condition,
+                               metric, value, n_frames (tidy, appended per validation)
+      loss.parquet             per epoch: epoch, step, loss, lr, seconds, frames_per_s
+      summary.parquet          mean of the last K validations (objects, subset, condition,
+                               metric, value, n_frames, validations)
+
+Every random choice derives from (seed, epoch): the model initialisation from the seed, each
+epoch's shuffle and masking from (seed, epoch, rank). A checkpoint is written after every epoch,
+so ``resume`` continues from the last completed epoch and reproduces the uninterrupted run.
+
+Distributed: launched by ``torchrun`` (``WORLD_SIZE``/``RANK`` in the environment), every
+process trains on its share of each batch through ``DistributedDataParallel`` (gloo on CPU,
+nccl on CUDA); only rank 0 validates and writes. Entry point: ``python -m unic.train``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import math
+import os
+import sys
+import time
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import polars as pl
+import torch
+import torch.distributed as dist
+from torch import Tensor
+
+from store.atomic import atomic_file, write_text_atomic
+from store.config import to_dict
+from store.errors import CheckpointError, ConfigError, UnicError
+from store.provenance import provenance
+from unic.checkpoint import CHECKPOINT, config_diff, load_state, read_checkpoint, write_checkpoint
+from unic.config import METHODS, TrainConfig, load_train_config, parse_overrides, resolve
+from unic.data import FrameSet, load_frames
+from unic.model import UNIC
+from unic.validate import GRID_SCHEMA, evaluate_grid, grid_table, load_validation
+
+__all__ = ["EpochEvent", "RunResult", "main", "run_dir", "train_runs"]
+
+DEBUG_STEPS = 3  # steps per epoch in a debug run
+DEBUG_VAL_FRAMES = 64  # validation frames per object set in a debug run
+LOG_SCHEMA = {"epoch": pl.Int64, "step": pl.Int64, **GRID_SCHEMA}
+
+
+@dataclass(frozen=True)
+class RunResult:
+    """A finished run: its folder, per-epoch mean training loss, and the mean of the last K
+    validations (tidy: objects, subset, condition, metric, value, n_frames, validations)."""
+
+    method: str
+    seed: int
+    run_dir: Path
+    losses: list[float]
+    summary: pl.DataFrame
+
+
+@dataclass(frozen=True)
+class EpochEvent:
+    """Passed to ``on_epoch`` after an epoch's checkpoint is written (rank 0 only)."""
+
+    method: str
+    seed: int
+    epoch: int
+    step: int
+    loss: float
+    validation: pl.DataFrame | None
+
+
+def run_dir(out: str | Path, method: str, seed: int) -> Path:
+    """The run folder of ``method`` and ``seed`` under ``out``."""
+    return Path(out) / method / f"seed{seed}"
+
+
+# ----------------------------------------------------------------------------- setup
+
+
+@dataclass(frozen=True)
+class _Dist:
+    """This process's place in a torchrun job (world 1 without torchrun)."""
+
+    rank: int = 0
+    world: int = 1
+    local_rank: int = 0
+
+    @property
+    def main(self) -> bool:
+        return self.rank == 0
+
+    @classmethod
+    def from_env(cls, device: torch.device) -> _Dist:
+        world = int(os.environ.get("WORLD_SIZE", "1"))
+        if world == 1:
+            return cls()
+        if not dist.is_initialized():
+            dist.init_process_group("nccl" if device.type == "cuda" else "gloo")
+        return cls(dist.get_rank(), world, int(os.environ.get("LOCAL_RANK", "0")))
+
+    def barrier(self) -> None:
+        if self.world > 1:
+            dist.barrier()
+
+
+def _device(cfg: TrainConfig) -> torch.device:
+    if cfg.device == "auto":
+        cuda = torch.cuda.is_available()
+        local = int(os.environ.get("LOCAL_RANK", "0"))
+        return torch.device(f"cuda:{local}" if cuda else "cpu")
+    if cfg.device.startswith("cuda") and not torch.cuda.is_available():
+        raise ConfigError(f"device {cfg.device!r} asked for, but CUDA is not available")
+    return torch.device(cfg.device)
+
+
+def _generator(device: torch.device, *key: int) -> torch.Generator:
+    """A generator seeded from ``key`` (e.g. seed, epoch, purpose, rank) alone."""
+    seed = int(np.random.SeedSequence(list(key)).generate_state(1, np.uint64)[0])
+    return torch.Generator(device).manual_seed(seed)
+
+
+def _optimizer(model: UNIC, cfg: TrainConfig) -> torch.optim.AdamW:
+    """AdamW; weight decay on matrices and embeddings (dim >= 2), not on biases and norms."""
+    params = [p for p in model.parameters() if p.requires_grad]
+    groups = [{"params": [p for p in params if p.dim() >= 2], "weight_decay": cfg.weight_decay},
+              {"params": [p for p in params if p.dim() < 2], "weight_decay": 0.0}]
+    return torch.optim.AdamW(groups, lr=cfg.lr, betas=cfg.betas)
+
+
+def _lr(cfg: TrainConfig, step: int, total: int, per_epoch: int) -> float:
+    """Linear warm-up, then cosine decay from ``lr`` to ``min_lr`` at the last step."""
+    warmup = round(cfg.warmup_epochs * per_epoch)
+    if step < warmup:
+        return cfg.lr * (step + 1) / warmup
+    progress = (step - warmup) / max(total - warmup, 1)
+    return cfg.min_lr + 0.5 * (cfg.lr - cfg.min_lr) * (1 + math.cos(math.pi * min(progress, 1)))
+
+
+def _loss(model: UNIC, out: Tensor, batch: dict[str, Tensor], positive_weight: float) -> Tensor:
+    """Weighted MSE of the affordance map (points of the true patch weigh ``positive_weight``,
+    the others 1); squared Chamfer distance of the regressed points (in units of the cloud's
+    RMS standard deviation, so both losses are of order one)."""
+    if model.cfg.head == "sampling":
+        labels = batch["labels"]
+        weight = 1.0 + (positive_weight - 1.0) * (labels > 0)  # (B, M)
+        return (weight * (out - labels).square()).sum() / weight.sum()
+    unit = model.norm["points"].std.square().mean().sqrt()
+    d = torch.cdist(out / unit, batch["targets"] / unit).square()  # (B, L, L)
+    return d.amin(2).mean() + d.amin(1).mean()
+
+
+# ----------------------------------------------------------------------------- the loop
+
+
+def _fit(model: UNIC, data: FrameSet, val: FrameSet, cfg: TrainConfig, method: str, seed: int,
+         folder: Path, meta: dict[str, Any], start_epoch: int, optimizer: torch.optim.Optimizer,
+         world: _Dist, device: torch.device, bar: Callable[[int, str | None], None],
+         on_epoch: Callable[[EpochEvent], None] | None) -> None:
+    """Train from ``start_epoch`` to ``cfg.epochs``; checkpoint and (when due) validate."""
+    ddp = (torch.nn.parallel.DistributedDataParallel(model, device_ids=[device] if
+                                                     device.type == "cuda" else None)
+           if world.world > 1 else model)
+    per_epoch = max(1, len(data) // cfg.batch_size)
+    if cfg.debug:
+        per_epoch = min(per_epoch, DEBUG_STEPS)
+    total = cfg.epochs * per_epoch
+    for epoch in range(start_epoch, cfg.epochs):
+        model.train()
+        order = torch.randperm(len(data), generator=_generator(torch.device("cpu"), seed, epoch, 0))
+        masking = _generator(device, seed, epoch, 1, world.rank)
+        tic, loss_sum = time.perf_counter(), torch.zeros((), device=device)
+        for i in range(per_epoch):
+            step = epoch * per_epoch + i
+            lr = _lr(cfg, step, total, per_epoch)
+            for group in optimizer.param_groups:
+                group["lr"] = lr
+            index = order[i * cfg.batch_size:(i + 1) * cfg.batch_size][world.rank::world.world]
+            batch = data.batch(index, device)
+            out = ddp(batch["points"], batch["rotation"], batch["wrench"], batch["tactile"],
+                      batch["present"], generator=masking)
+            loss = _loss(model, out, batch, cfg.positive_weight)
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            if cfg.grad_clip > 0:
+                torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
+            optimizer.step()
+            loss_sum += loss.detach()
+            bar(1, None)
+        if world.world > 1:
+            dist.all_reduce(loss_sum)
+        seconds = time.perf_counter() - tic
+        mean_loss = loss_sum.item() / (per_epoch * world.world)
+        bar(0, f"{method} seed {seed} epoch {epoch + 1}/{cfg.epochs} loss {mean_loss:.4f}")
+        step = (epoch + 1) * per_epoch
+        validation = None
+        if world.main:
+            frames = min(len(data), per_epoch * cfg.batch_size)
+            _append(folder / "loss.parquet", pl.DataFrame(
+                {"epoch": [epoch + 1], "step": [step], "loss": [mean_loss], "lr": [lr],
+                 "seconds": [seconds], "frames_per_s": [frames / seconds]}))
+            if (epoch + 1) % cfg.val_every == 0 or epoch + 1 == cfg.epochs:
+                validation = evaluate_grid(model, val, batch_size=cfg.val_batch_size)
+                _append(folder / "log.parquet", validation.select(
+                    pl.lit(epoch + 1).alias("epoch"), pl.lit(step).alias("step"), pl.all()))
+            write_checkpoint(folder / CHECKPOINT, model, {**meta, "epoch": epoch + 1,
+                                                          "step": step}, optimizer)
+        world.barrier()
+        if world.main and on_epoch is not None:
+            on_epoch(EpochEvent(method, seed, epoch + 1, step, mean_loss, validation))
+
+
+def _append(path: Path, rows: pl.DataFrame) -> None:
+    """Append ``rows`` to the Parquet file ``path`` (rewritten atomically)."""
+    table = pl.concat([pl.read_parquet(path), rows], how="vertical_relaxed") \
+        if path.is_file() else rows
+    with atomic_file(path) as tmp:
+        table.write_parquet(tmp)
+
+
+def _truncate(path: Path, epoch: int) -> None:
+    """Drop rows logged after ``epoch`` (an interrupted run that did not checkpoint them)."""
+    if path.is_file():
+        table = pl.read_parquet(path).filter(pl.col("epoch") <= epoch)
+        with atomic_file(path) as tmp:
+            table.write_parquet(tmp)
+
+
+# ----------------------------------------------------------------------------- one run
+
+
+def _summary(folder: Path, k: int) -> pl.DataFrame:
+    """Mean of the last ``k`` validations in ``folder``'s log."""
+    log = pl.read_parquet(folder / "log.parquet")
+    last = log["epoch"].unique().sort().tail(k)
+    keys = ["objects", "subset", "condition", "metric"]
+    return (log.filter(pl.col("epoch").is_in(last.implode()))
+            .with_columns(pl.col("value").fill_nan(None))
+            .group_by(keys, maintain_order=True)
+            .agg(pl.col("value").mean(), pl.col("n_frames").max(),
+                 pl.len().alias("validations")))
+
+
+def _train_one(store_path: Path, store: Any, data: FrameSet, val: FrameSet, method: str,
+               seed: int, out: Path, config: TrainConfig, resume: bool, world: _Dist,
+               device: torch.device, bar: Callable[[int, str | None], None],
+               on_epoch: Callable[[EpochEvent], None] | None) -> RunResult:
+    cfg = resolve(config, method)
+    folder = run_dir(out, method, seed)
+    resolved = {"method": method, "seed": seed, "config": to_dict(cfg)}
+    meta = {**resolved, "shapes": {k: list(v) for k, v in store.shapes.items()},
+            "store": {"path": str(store_path), "version": store.version}}
+    torch.manual_seed(seed)
+    model = UNIC(cfg.model, store.shapes)
+    model.set_normalization(store.normalization)
+    model.to(device)
+    optimizer = _optimizer(model, cfg)
+    start = 0
+    if (folder / CHECKPOINT).exists():
+        if not resume:
+            raise ConfigError(f"{folder}: run exists; resume it (--resume) or choose another "
+                              "--out")
+        start = _restore(folder / CHECKPOINT, resolved, model, optimizer, device)
+    if world.main:
+        folder.mkdir(parents=True, exist_ok=True)
+        _truncate(folder / "log.parquet", start)
+        _truncate(folder / "loss.parquet", start)
+        write_text_atomic(folder / "config.json", json.dumps(
+            {**meta, "provenance": provenance()}, indent=1) + "\n")
+    bar(start * _steps(cfg, len(data)), f"{method} seed {seed}")
+    _fit(model, data, val, cfg, method, seed, folder, meta, start, optimizer, world, device,
+         bar, on_epoch)
+    losses = pl.read_parquet(folder / "loss.parquet")["loss"].to_list() if world.main else []
+    summary = _summary(folder, cfg.val_last_k) if world.main else pl.DataFrame()
+    if world.main:
+        with atomic_file(folder / "summary.parquet") as tmp:
+            summary.write_parquet(tmp)
+    return RunResult(method, seed, folder, losses, summary)
+
+
+def _steps(cfg: TrainConfig, frames: int) -> int:
+    per_epoch = max(1, frames // cfg.batch_size)
+    return min(per_epoch, DEBUG_STEPS) if cfg.debug else per_epoch
+
+
+def _restore(path: Path, resolved: dict[str, Any], model: UNIC,
+             optimizer: torch.optim.Optimizer, device: torch.device) -> int:
+    """Load checkpoint ``path`` into ``model`` and ``optimizer``; returns its epoch.
+
+    Refuses a checkpoint of another method, seed or config, naming the differing keys.
+    """
+    ckpt = read_checkpoint(path)
+    diff = config_diff(resolved, {k: ckpt.meta.get(k) for k in resolved})
+    if diff:
+        raise CheckpointError(f"{path}: checkpoint is of another config (differs in "
+                              f"{', '.join(diff)})")
+    load_state(model, ckpt.section("model"), path)
+    state: dict[int, dict[str, Tensor]] = {}
+    for name, value in ckpt.section("optim").items():
+        index, key = name.split(".", 1)
+        state.setdefault(int(index), {})[key] = value.to(device) if value.dim() else value
+    optimizer.load_state_dict({"state": state, "param_groups": ckpt.meta["optimizer"]})
+    return int(ckpt.meta["epoch"])
+
+
+@contextlib.contextmanager
+def _progress(enabled: bool, total: int) -> Iterator[Callable[[int, str | None], None]]:
+    """A rich progress bar over all steps of all runs; yields ``advance(steps, text)``
+    (``text`` None keeps the description)."""
+    if not enabled:
+        yield lambda steps, text: None
+        return
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
+
+    columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
+               TimeElapsedColumn(), TimeRemainingColumn())
+    with Progress(*columns) as bar:
+        task = bar.add_task("training", total=total)
+
+        def advance(steps: int, text: str | None) -> None:
+            bar.update(task, advance=steps, **({"description": text} if text else {}))
+
+        yield advance
+
+
+def train_runs(store: str | Path | Any, methods: Sequence[str], seeds: Sequence[int],
+               out: str | Path, config: TrainConfig, resume: bool = False,
+               progress: bool = True, console: Any = None,
+               on_epoch: Callable[[EpochEvent], None] | None = None) -> list[RunResult]:
+    """Train every method of ``methods`` with every seed of ``seeds`` into ``out``.
+
+    ``store`` is a store folder (opened with ``store.open_store``) or an opened store.
+    ``resume`` continues runs that have a checkpoint (a finished run is not trained again);
+    without it, an existing run folder is a :class:`ConfigError`. ``progress`` shows a rich
+    progress bar; ``console`` (a ``rich.console.Console``) receives each validation as a
+    compact table and the final summaries. ``on_epoch`` is called after every epoch's
+    checkpoint. Under torchrun every process calls this; only rank 0 returns results.
+    """
+    unknown = [m for m in methods if m not in METHODS]
+    if unknown:
+        raise ConfigError(f"unknown method {unknown[0]!r} (methods: {', '.join(METHODS)})")
+    device = _device(config)
+    world = _Dist.from_env(device)
+    if config.threads:
+        torch.set_num_threads(config.threads)
+    if device.type == "cuda":
+        os.environ.setdefault("CUBLAS_WORKSPACE_CONFIG", ":4096:8")
+        torch.cuda.set_device(device)
+    deterministic = torch.are_deterministic_algorithms_enabled()
+    torch.use_deterministic_algorithms(True, warn_only=True)
+    try:
+        return _train_all(store, methods, seeds, out, config, resume, progress, console,
+                          on_epoch, world, device)
+    finally:
+        torch.use_deterministic_algorithms(deterministic)
+
+
+def _train_all(store: str | Path | Any, methods: Sequence[str], seeds: Sequence[int],
+               out: str | Path, config: TrainConfig, resume: bool, progress: bool,
+               console: Any, on_epoch: Callable[[EpochEvent], None] | None, world: _Dist,
+               device: torch.device) -> list[RunResult]:
+    if isinstance(store, str | Path):
+        from store import open_store
+
+        store = open_store(store)
+    store_path, opened = Path(store.path), store
+    regression = any(resolve(config, m).model.head == "regression" for m in methods)
+    data = load_frames(opened, "train", config.labels,
+                       config.model.regression_points if regression else None)
+    if len(data) < world.world:
+        raise ConfigError(f"{store_path}: {len(data)} training frames, fewer than processes")
+    val = load_validation(opened, config.labels, DEBUG_VAL_FRAMES if config.debug else None)
+    total = sum(resolve(config, m).epochs * _steps(resolve(config, m), len(data))
+                for m in methods) * len(seeds)
+
+    def report(event: EpochEvent) -> None:
+        if console is not None and event.validation is not None:
+            console.print(grid_table(event.validation, f"{event.method} seed {event.seed} "
+                                     f"epoch {event.epoch} (loss {event.loss:.4f})"))
+        if on_epoch is not None:
+            on_epoch(event)
+
+    results = []
+    with _progress(progress and world.main, total) as bar:
+        for method in methods:
+            for seed in seeds:
+                results.append(_train_one(store_path, opened, data, val, method, seed,
+                                          Path(out), config, resume, world, device, bar, report))
+    if console is not None and world.main:
+        for r in results:
+            console.print(grid_table(r.summary, f"{r.method} seed {r.seed}: mean of the last "
+                                     f"{resolve(config, r.method).val_last_k} validations"))
+    return results if world.main else []
+
+
+# ----------------------------------------------------------------------------- entry point
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m unic.train``: the entry point that ``torchrun`` launches."""
+    p = argparse.ArgumentParser(prog="python -m unic.train", description=__doc__.split("\n")[0])
+    p.add_argument("--store", required=True, type=Path, help="store folder")
+    p.add_argument("--out", required=True, type=Path, help="runs folder")
+    p.add_argument("--method", action="append", choices=list(METHODS),
+                   help="method to train (repeatable; default: all four)")
+    p.add_argument("--seed", action="append", type=int, help="seed (repeatable; default 0)")
+    p.add_argument("--preset", help="protocol preset of configs/train/")
+    p.add_argument("--config", type=Path, help="protocol TOML file")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a config value, e.g. --set model.width=32 (repeatable)")
+    p.add_argument("--resume", action="store_true", help="continue existing runs")
+    p.add_argument("--debug", action="store_true", help="a couple of epochs of a few steps")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    args = p.parse_args(argv)
+    try:
+        overrides = parse_overrides(args.set)
+        if args.debug:
+            overrides["debug"] = True
+        cfg = load_train_config(args.preset, args.config, overrides)
+        from rich.console import Console
+
+        rank0 = int(os.environ.get("RANK", "0")) == 0
+        train_runs(args.store, args.method or list(METHODS), args.seed or [0], args.out, cfg,
+                   resume=args.resume, progress=not args.no_progress,
+                   console=Console() if rank0 else None)
+    except UnicError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return exc.exit_code
+    finally:
+        if dist.is_initialized():
+            dist.destroy_process_group()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

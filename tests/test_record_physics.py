@@ -277,3 +277,5 @@ def test_object_sets_and_scenario_mix_match_the_paper():
         assert 0.45 <= len(single) / len(contact) <= 0.52  # Table I: 0.48, 0.50
     frames = sum(s.frames for s in specs)
     assert 35_000 <= frames <= 39_000  # Table I: 36,829 frames
+    still = sum(s.frames for s in specs if s.scenario in ("hover", "free"))
+    assert 0.27 <= still / frames <= 0.38  # Table I: 3,352 of 11,078 validation frames

@@ -49,7 +49,8 @@ class DatasetConfig:
 
     seen_episodes: int = 1500
     unseen_episodes: int = 150
-    frames: tuple[int, int] = (15, 30)
+    frames: tuple[int, int] = (10, 24)  # contact episodes, as Table I's ~16 frames
+    no_contact_frames: tuple[int, int] = (50, 100)  # Table I: ~73 frames, 31 % of all frames
     moving_camera_share: float = 0.2
     mix: MixConfig = field(default_factory=MixConfig)
 
@@ -57,6 +58,7 @@ class DatasetConfig:
         if self.seen_episodes < 1 or self.unseen_episodes < 0:
             raise ValueError("seen_episodes must be >= 1 and unseen_episodes >= 0")
         _range("frames", *self.frames, minimum=2)
+        _range("no_contact_frames", *self.no_contact_frames, minimum=2)
         if not 0.0 <= self.moving_camera_share <= 1.0:
             raise ValueError("moving_camera_share must lie in [0, 1]")
 
@@ -97,6 +99,8 @@ class CameraConfig:
     random_dropout: float = 0.003
     distance: tuple[float, float] = (0.35, 0.6)
     elevation_deg: tuple[float, float] = (25.0, 65.0)
+    azimuth_deg: tuple[float, float] = (-50.0, 50.0)  # 0: across the table, facing the robot
+    target_jitter: float = 0.05  # the view centre lies within this of the contact, m
     orbit_speed_deg: tuple[float, float] = (5.0, 15.0)  # per second, moving cameras
 
     def __post_init__(self) -> None:
@@ -107,6 +111,8 @@ class CameraConfig:
         _range("range", *self.range)
         _range("distance", *self.distance, minimum=0.05)
         _range("elevation_deg", *self.elevation_deg)
+        if self.azimuth_deg[0] > self.azimuth_deg[1] or self.target_jitter < 0:
+            raise ValueError("azimuth_deg must be increasing and target_jitter >= 0")
 
 
 @dataclass(frozen=True)

@@ -75,6 +75,13 @@ def _allocate(total: int, shares: list[float]) -> list[int]:
     return counts.tolist()
 
 
+NO_CONTACT = ("hover", "free")
+
+
+def _inclusive(bounds: tuple[int, int]) -> tuple[int, int]:
+    return bounds[0], bounds[1] + 1
+
+
 def plan_episodes(cfg: RigConfig, seed: int) -> list[EpisodeSpec]:
     """The dataset's episodes: objects balanced per set, scenarios in the configured mix."""
     ds = cfg.dataset
@@ -83,6 +90,7 @@ def plan_episodes(cfg: RigConfig, seed: int) -> list[EpisodeSpec]:
             (("seen", ds.seen_episodes), ("unseen", ds.unseen_episodes))):
         rng = np.random.default_rng([seed, set_index])
         objects = [n for n, (s, _, _) in GRASPED.items() if s == object_set]
+        lengths = {True: ds.no_contact_frames, False: ds.frames}
         shares = [getattr(ds.mix, s) for s in SCENARIOS]
         scenarios = np.repeat(SCENARIOS, _allocate(count, shares))
         rng.shuffle(scenarios)
@@ -91,7 +99,7 @@ def plan_episodes(cfg: RigConfig, seed: int) -> list[EpisodeSpec]:
             specs.append(EpisodeSpec(
                 episode_id=f"{object_set}-{i:05d}", index=i, object_set=object_set,
                 object=objects[order[i] % len(objects)], scenario=str(scenarios[i]),
-                frames=int(rng.integers(ds.frames[0], ds.frames[1] + 1)),
+                frames=int(rng.integers(*_inclusive(lengths[scenarios[i] in NO_CONTACT]))),
                 moving_camera=bool(rng.random() < ds.moving_camera_share),
                 seed=int(np.random.SeedSequence([seed, set_index, i]).generate_state(1)[0]),
             ))
@@ -103,10 +111,13 @@ class CameraPath:
 
     def __init__(self, scen: Scenario, cfg: RigConfig, moving: bool, rng: np.random.Generator):
         c = cfg.camera
-        self.target = scen.target + np.array([*rng.normal(0, 0.015, 2), 0.0])
+        # The camera looks at the workspace near the contact, not at the contact itself:
+        # otherwise "contact = image centre" would be a shortcut no real rig offers.
+        jitter = rng.uniform(-c.target_jitter, c.target_jitter, 2)
+        self.target = scen.target + np.array([*jitter, 0.0])
         self.distance = rng.uniform(*c.distance)
         self.elevation = np.deg2rad(rng.uniform(*c.elevation_deg))
-        self.azimuth = rng.uniform(0, 2 * np.pi)
+        self.azimuth = np.deg2rad(rng.uniform(*c.azimuth_deg))
         speed = np.deg2rad(rng.uniform(*c.orbit_speed_deg)) * rng.choice([-1.0, 1.0])
         self.speed = speed if moving else 0.0
 

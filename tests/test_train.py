@@ -136,7 +136,7 @@ def test_debug_shrinks_a_run(tiny_store, tmp_path):
 def test_torchrun_two_processes(tiny_store, tmp_path):
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node",
-           "2", "-m", "unic.train", "--store", str(tiny_store), "--out", str(tmp_path),
+           "2", "-m", "unic", "train", "--store", str(tiny_store), "--out", str(tmp_path),
            "--method", "unic", "--preset", "tiny", "--debug", "--no-progress"]
     done = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stderr[-3000:]
@@ -157,3 +157,20 @@ def test_config_errors_name_the_problem(tiny_store, tmp_path):
         train_runs(tiny_store, ["gpt"], [0], tmp_path, TINY, progress=False)
     assert parse_overrides(["model.width=32", "device=cpu", "betas=[0.9, 0.95]"]) == \
         {"model": {"width": 32}, "device": "cpu", "betas": [0.9, 0.95]}
+
+
+def test_augmentation_moves_each_cloud_rigidly_with_its_targets():
+    from unic.config import AugmentConfig
+    from unic.train import _augment
+
+    gen = torch.Generator().manual_seed(3)
+    points = torch.rand(6, 200, 3, dtype=torch.float64)
+    batch = {"points": points.clone(), "targets": points[:, :16].clone()}
+    _augment(batch, AugmentConfig(rotation_deg=30.0, translation=0.05), gen)
+    moved = batch["points"]
+    assert (moved - points).abs().max() > 1e-3  # it moved
+    diff = lambda x: x[:, :, None] - x[:, None]  # noqa: E731 (B, M, M, 3)
+    torch.testing.assert_close(diff(moved).norm(dim=-1), diff(points).norm(dim=-1))
+    torch.testing.assert_close(batch["targets"], moved[:, :16])
+    shift = moved.mean(1) - points.mean(1)
+    assert shift.abs().max() <= 0.05 + 1e-9  # centroid moves by the translation only

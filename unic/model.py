@@ -58,6 +58,7 @@ class ModelConfig:
     trunk_layers: int = 2
     mlp_ratio: int = 2
     pointnet: tuple[int, ...] = (64, 128)
+    point_pool: Literal["mean", "max"] = "mean"
     state_hidden: int = 64
     tactile_patch: int = 3
     tactile_width: int = 32
@@ -154,18 +155,35 @@ def group_points(xyz: Tensor, groups: int) -> Tensor:
 
 
 class PointEncoder(nn.Module):
-    """PointNet shared MLP on each point, averaged over T downsampled subsets → (B, T, D)."""
+    """PointNet on T downsampled subsets of the cloud → T tokens (B, T, D).
+
+    The subsets are the Voronoi cells of T farthest-point-sampled centres. Each point is
+    encoded by a shared MLP on its coordinates relative to its cell's centroid, the features
+    are pooled over the cell (``point_pool``: mean, as the paper, or max, PointNet's symmetric
+    function), and an embedding of the centroid's position is added: each token says what
+    shape is where, which a pooled absolute-coordinate feature cannot.
+    """
 
     def __init__(self, cfg: ModelConfig) -> None:
         super().__init__()
-        self.tokens = cfg.tokens
+        self.tokens, self.pool = cfg.tokens, cfg.point_pool
         self.point_mlp = mlp(3, *cfg.pointnet)
         self.proj = nn.Linear(cfg.pointnet[-1], cfg.width)
+        self.where = mlp(3, cfg.width, cfg.width)
 
     def forward(self, xyz: Tensor) -> Tensor:
-        weights = group_points(xyz, self.tokens)  # (B, T, M)
-        features = self.point_mlp(xyz)  # (B, M, C)
-        return self.proj(weights @ features)  # (B, T, D)
+        weights = group_points(xyz, self.tokens)  # (B, T, M), rows average over a cell
+        centres = weights @ xyz  # (B, T, 3)
+        cell = weights.argmax(1)  # (B, M) the cell of each point
+        local = xyz - torch.gather(centres, 1, cell[..., None].expand(-1, -1, 3))  # (B, M, 3)
+        features = self.point_mlp(local)  # (B, M, C)
+        if self.pool == "max":
+            index = cell[..., None].expand(-1, -1, features.shape[-1])  # (B, M, C)
+            pooled = features.new_full((xyz.shape[0], self.tokens, features.shape[-1]),
+                                       -math.inf).scatter_reduce(1, index, features, "amax")
+        else:
+            pooled = weights @ features  # (B, T, C)
+        return self.proj(pooled) + self.where(centres)  # (B, T, D)
 
 
 class VectorEncoder(nn.Module):
@@ -272,6 +290,9 @@ class UNIC(nn.Module):
         self.head = SamplingHead(cfg) if cfg.head == "sampling" else RegressionHead(cfg)
         nn.init.normal_(self.mask_token, std=0.02)
         nn.init.normal_(self.slot_embedding, std=0.02)
+        # Without masked fusion the model has no mechanism for a missing modality (the paper's
+        # baseline): its mask token stays at initialisation, not learnt from sensor drop-outs.
+        self.mask_token.requires_grad_(cfg.mask_ratio > 0)
 
     def _encoder(self, name: str) -> nn.Module:
         if name == "points":

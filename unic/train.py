@@ -18,17 +18,16 @@ so ``resume`` continues from the last completed epoch and reproduces the uninter
 
 Distributed: launched by ``torchrun`` (``WORLD_SIZE``/``RANK`` in the environment), every
 process trains on its share of each batch through ``DistributedDataParallel`` (gloo on CPU,
-nccl on CUDA); only rank 0 validates and writes. Entry point: ``python -m unic.train``.
+nccl on CUDA); only rank 0 validates and writes. Entry point: ``unic train`` (under torchrun:
+``torchrun --nproc-per-node N -m unic train ...``).
 """
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import json
 import math
 import os
-import sys
 import time
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
@@ -39,19 +38,20 @@ import numpy as np
 import polars as pl
 import torch
 import torch.distributed as dist
+import torch.nn.functional as F
 from torch import Tensor
 
 from store.atomic import atomic_file, write_text_atomic
 from store.config import to_dict
-from store.errors import CheckpointError, ConfigError, UnicError
+from store.errors import CheckpointError, ConfigError
 from store.provenance import provenance
 from unic.checkpoint import CHECKPOINT, config_diff, load_state, read_checkpoint, write_checkpoint
-from unic.config import METHODS, TrainConfig, load_train_config, parse_overrides, resolve
+from unic.config import METHODS, AugmentConfig, TrainConfig, resolve
 from unic.data import FrameSet, load_frames
 from unic.model import UNIC
 from unic.validate import GRID_SCHEMA, evaluate_grid, grid_table, load_validation
 
-__all__ = ["EpochEvent", "RunResult", "main", "run_dir", "train_runs"]
+__all__ = ["EpochEvent", "RunResult", "run_dir", "train_runs"]
 
 DEBUG_STEPS = 3  # steps per epoch in a debug run
 DEBUG_VAL_FRAMES = 64  # validation frames per object set in a debug run
@@ -149,6 +149,24 @@ def _lr(cfg: TrainConfig, step: int, total: int, per_epoch: int) -> float:
     return cfg.min_lr + 0.5 * (cfg.lr - cfg.min_lr) * (1 + math.cos(math.pi * min(progress, 1)))
 
 
+def _augment(batch: dict[str, Tensor], cfg: AugmentConfig, generator: torch.Generator) -> None:
+    """Move each cloud (and its end-to-end targets) rigidly about its centroid, in place."""
+    points = batch["points"]  # (B, M, 3)
+    B, like = points.shape[0], {"device": points.device, "dtype": points.dtype}
+    axis = F.normalize(torch.randn(B, 3, generator=generator, **like), dim=1)
+    angle = (torch.rand(B, generator=generator, **like) * 2 - 1) * math.radians(cfg.rotation_deg)
+    cross = torch.zeros(B, 3, 3, **like)  # (B, 3, 3) skew matrices of the axes
+    cross[:, 0, 1], cross[:, 0, 2], cross[:, 1, 2] = -axis[:, 2], axis[:, 1], -axis[:, 0]
+    cross = cross - cross.transpose(1, 2)
+    sin, cos = angle.sin()[:, None, None], angle.cos()[:, None, None]
+    rot = torch.eye(3, **like) + sin * cross + (1 - cos) * cross @ cross  # Rodrigues
+    shift = (torch.rand(B, 1, 3, generator=generator, **like) * 2 - 1) * cfg.translation
+    centre = points.mean(1, keepdim=True)  # (B, 1, 3)
+    for key in ("points", "targets"):
+        if key in batch:
+            batch[key] = (batch[key] - centre) @ rot.transpose(1, 2) + centre + shift
+
+
 def _loss(model: UNIC, out: Tensor, batch: dict[str, Tensor], positive_weight: float) -> Tensor:
     """Weighted MSE of the affordance map (points of the true patch weigh ``positive_weight``,
     the others 1); squared Chamfer distance of the regressed points (in units of the cloud's
@@ -181,6 +199,7 @@ def _fit(model: UNIC, data: FrameSet, val: FrameSet, cfg: TrainConfig, method: s
         model.train()
         order = torch.randperm(len(data), generator=_generator(torch.device("cpu"), seed, epoch, 0))
         masking = _generator(device, seed, epoch, 1, world.rank)
+        moving = _generator(device, seed, epoch, 2, world.rank)
         tic, loss_sum = time.perf_counter(), torch.zeros((), device=device)
         for i in range(per_epoch):
             step = epoch * per_epoch + i
@@ -189,6 +208,8 @@ def _fit(model: UNIC, data: FrameSet, val: FrameSet, cfg: TrainConfig, method: s
                 group["lr"] = lr
             index = order[i * cfg.batch_size:(i + 1) * cfg.batch_size][world.rank::world.world]
             batch = data.batch(index, device)
+            if cfg.augment.rotation_deg > 0 or cfg.augment.translation > 0:
+                _augment(batch, cfg.augment, moving)
             out = ddp(batch["points"], batch["rotation"], batch["wrench"], batch["tactile"],
                       batch["present"], generator=masking)
             loss = _loss(model, out, batch, cfg.positive_weight)
@@ -372,6 +393,8 @@ def train_runs(store: str | Path | Any, methods: Sequence[str], seeds: Sequence[
                           on_epoch, world, device)
     finally:
         torch.use_deterministic_algorithms(deterministic)
+        if dist.is_initialized():
+            dist.destroy_process_group()
 
 
 def _train_all(store: str | Path | Any, methods: Sequence[str], seeds: Sequence[int],
@@ -410,46 +433,3 @@ def _train_all(store: str | Path | Any, methods: Sequence[str], seeds: Sequence[
             console.print(grid_table(r.summary, f"{r.method} seed {r.seed}: mean of the last "
                                      f"{resolve(config, r.method).val_last_k} validations"))
     return results if world.main else []
-
-
-# ----------------------------------------------------------------------------- entry point
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m unic.train``: the entry point that ``torchrun`` launches."""
-    p = argparse.ArgumentParser(prog="python -m unic.train", description=__doc__.split("\n")[0])
-    p.add_argument("--store", required=True, type=Path, help="store folder")
-    p.add_argument("--out", required=True, type=Path, help="runs folder")
-    p.add_argument("--method", action="append", choices=list(METHODS),
-                   help="method to train (repeatable; default: all four)")
-    p.add_argument("--seed", action="append", type=int, help="seed (repeatable; default 0)")
-    p.add_argument("--preset", help="protocol preset of configs/train/")
-    p.add_argument("--config", type=Path, help="protocol TOML file")
-    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                   help="override a config value, e.g. --set model.width=32 (repeatable)")
-    p.add_argument("--resume", action="store_true", help="continue existing runs")
-    p.add_argument("--debug", action="store_true", help="a couple of epochs of a few steps")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    args = p.parse_args(argv)
-    try:
-        overrides = parse_overrides(args.set)
-        if args.debug:
-            overrides["debug"] = True
-        cfg = load_train_config(args.preset, args.config, overrides)
-        from rich.console import Console
-
-        rank0 = int(os.environ.get("RANK", "0")) == 0
-        train_runs(args.store, args.method or list(METHODS), args.seed or [0], args.out, cfg,
-                   resume=args.resume, progress=not args.no_progress,
-                   console=Console() if rank0 else None)
-    except UnicError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return exc.exit_code
-    finally:
-        if dist.is_initialized():
-            dist.destroy_process_group()
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -92,7 +92,8 @@ def not_applicable(method: str, condition: str, metric: str | None = None) -> bo
         removed = next(c.removed for c in CONDITIONS if c.name == condition)
         if any(m not in _VISUAL_INPUTS for m in removed):
             return True
-    return method == "e2e" and metric == "noncontact_mae"
+    # E2E regresses L points: no map to score against -1, and its patch is never empty.
+    return method == "e2e" and metric in ("noncontact_mae", "miss_rate")
 
 
 def method_label(method: str) -> str:

@@ -69,8 +69,9 @@ def test_every_table_is_there(tables: dict[str, Table]) -> None:
 def test_metric_table_layout(tables: dict[str, Table], key: str) -> None:
     table = tables[key]
     labels = ["UNIC", "UNIC w/o Masked Fusion", "E2E Regression", "Visual Estimation"]
-    if key == "IV":
-        labels.remove("E2E Regression")  # as the paper: E2E has no no-contact MAE
+    if key in ("IV", "II-b"):
+        # as the paper: E2E has no no-contact MAE; its L points are never an empty patch
+        labels.remove("E2E Regression")
     assert [r.label for r in table.rows] == labels
     assert len(table.columns) == N_COLS
     assert [s.text for s in table.header[0]] == ["Seen objects", "Unseen objects"]

@@ -136,6 +136,150 @@ def info(store: Annotated[Path, typer.Argument(help="Store folder or one of its 
         console.print(table)
 
 
+@app.command()
+def train(
+    store: Annotated[Path, typer.Option(help="Store folder to train from.")],
+    out: Annotated[Path, typer.Option(help="Runs folder: one <method>/seed<k>/ per run.")],
+    method: Annotated[list[str] | None, typer.Option(
+        help="Method: unic, unic_nomask, e2e, visual (repeatable; default: all four).")] = None,
+    seed: Annotated[list[int] | None, typer.Option(
+        help="Seed (repeatable; default: 0).")] = None,
+    preset: Annotated[str | None, typer.Option(
+        help="Protocol preset of configs/train: tiny, demo, bench, paper.")] = None,
+    config: Annotated[Path | None, typer.Option(help="Protocol TOML file.")] = None,
+    set_: Annotated[list[str] | None, typer.Option(
+        "--set", help="Override a config value, e.g. --set model.width=32 (repeatable).")] = None,
+    resume: Annotated[bool, typer.Option(help="Continue existing runs.")] = False,
+    debug: Annotated[bool, typer.Option(help="A couple of epochs of a few steps.")] = False,
+    verbose: Annotated[bool, typer.Option(help="Print every validation's table.")] = False,
+    progress: Annotated[bool, typer.Option(help="Show a progress bar.")] = True,
+) -> None:
+    """Train UNIC and its baselines, several seeds. Under torchrun the same command scales:
+    ``torchrun --nproc-per-node 2 -m unic train ...``."""
+    from rich.console import Console
+
+    from unic.config import METHODS, load_train_config, parse_overrides
+    from unic.train import train_runs
+    from unic.validate import grid_table
+
+    overrides = parse_overrides(set_ or [])
+    if debug:
+        overrides["debug"] = True
+    cfg = load_train_config(preset, config, overrides)
+    console = Console()
+    results = train_runs(store, method or list(METHODS), seed or [0], out, cfg, resume=resume,
+                         progress=progress, console=console if verbose else None)
+    for r in results:
+        console.print(grid_table(r.summary, f"{r.method} seed {r.seed}: mean of the last "
+                                 "validations"))
+        _echo(f"{r.method} seed {r.seed}: {r.run_dir}")
+
+
+@app.command()
+def evaluate(
+    runs: Annotated[Path, typer.Argument(help="Runs folder written by unic train.")],
+    out: Annotated[Path, typer.Option(help="Results folder.")],
+    store: Annotated[Path | None, typer.Option(
+        help="Store (default: the one the runs were trained on).")] = None,
+    passes: Annotated[int, typer.Option(help="Timed forward passes per condition.")] = 100,
+    replay: Annotated[list[str] | None, typer.Option(
+        help="Method whose replays to write (repeatable; default: unic).")] = None,
+    device: Annotated[str, typer.Option(help="cpu, cuda or cuda:N.")] = "cpu",
+) -> None:
+    """Metric tables per subset and missing modality, inference timing and Rerun replays."""
+    from evaluate.runner import evaluate_runs
+
+    with _progress("evaluate", "") as update:
+        folder = evaluate_runs(runs, out, store, timing_passes=passes,
+                               replay_methods=replay or ["unic"], device=device,
+                               progress=lambda d, t, what: update(d, t, what))
+    _echo(f"results in {folder}; replays in {folder / 'replays'}")
+
+
+@app.command()
+def report(
+    results: Annotated[Path, typer.Argument(help="Results folder written by unic evaluate.")],
+    out: Annotated[Path | None, typer.Option(help="Output folder (default: RESULTS/report).")
+                   ] = None,
+    format_: Annotated[str, typer.Option("--format", help="Comma-separated: md, tex, html.")
+                       ] = "md,tex,html",
+) -> None:
+    """The paper's benchmark tables (Markdown, LaTeX booktabs, HTML with plots)."""
+    from reports import render_report
+
+    for path in render_report(results, out or results / "report", format_.split(",")):
+        _echo(str(path))
+
+
+@app.command()
+def view(recording: Annotated[Path, typer.Argument(help="An .rrd replay (or .mcap file).")]
+         ) -> None:
+    """Open a replay in the Rerun viewer."""
+    import subprocess
+
+    from store.errors import DataError
+
+    if not recording.is_file():
+        raise DataError(f"{recording}: no such file")
+    if recording.suffix not in (".rrd", ".mcap"):
+        raise DataError(f"{recording}: not an .rrd or .mcap file")
+    raise typer.Exit(subprocess.call([sys.executable, "-m", "rerun", str(recording)]))
+
+
+@app.command()
+def demo(
+    out: Annotated[Path, typer.Option(help="Folder for every stage's output.")] = Path("demo-out"),
+    preset: Annotated[str, typer.Option(help="Rig preset to simulate.")] = "demo",
+    protocol: Annotated[str, typer.Option(help="Training protocol preset.")] = "demo",
+    seed: Seed = 0,
+    workers: Workers = 0,
+) -> None:
+    """The whole platform end to end: simulate, ingest, train the four methods, evaluate,
+    report and write replays. Re-running reuses every finished stage."""
+    from rich.console import Console
+
+    from evaluate.runner import evaluate_runs
+    from ingest import ingest as run_ingest
+    from ingest import load_ingest_config
+    from record import load_rig_config
+    from record.sim.dataset import record_dataset
+    from reports import render_report
+    from unic.config import METHODS, load_train_config
+    from unic.train import train_runs
+
+    console = Console()
+    folders = {name: out / name for name in ("recording", "store", "runs", "results", "report")}
+    console.rule(f"1/5 record the '{preset}' preset")
+    with _progress("record", "frames") as update:
+        record_dataset(load_rig_config(preset), folders["recording"], seed, preset=preset,
+                       workers=workers, reuse=True,
+                       progress=lambda d, t, f: update(d, t, f"{f}"))
+    console.rule("2/5 ingest")
+    with _progress("ingest", "frames") as update:
+        ingested = run_ingest([folders["recording"]], folders["store"], load_ingest_config(),
+                              seed=seed, workers=workers,
+                              progress=lambda d, t, f: update(d, t, f"{f}"))
+    _echo(ingested.message)
+    if not ingested.ok:
+        for failure in ingested.failed:
+            typer.echo(f"error: {failure.message}", err=True)
+        raise typer.Exit(1)
+    console.rule(f"3/5 train {', '.join(METHODS)} ('{protocol}' protocol)")
+    train_runs(folders["store"], list(METHODS), [seed], folders["runs"],
+               load_train_config(protocol), resume=True)
+    console.rule("4/5 evaluate")
+    with _progress("evaluate") as update:
+        evaluate_runs(folders["runs"], folders["results"],
+                      progress=lambda d, t, what: update(d, t, what))
+    console.rule("5/5 report")
+    written = render_report(folders["results"], folders["report"])
+    replays = sorted((folders["results"] / "replays").glob("*.rrd"))
+    _echo("report: " + ", ".join(str(p) for p in written))
+    _echo("replays: " + ", ".join(str(p) for p in replays))
+    if replays:
+        _echo(f"open one with: unic view {replays[0]}")
+
+
 def main(argv: list[str] | None = None) -> None:
     """Console entry point: run the app, turning expected faults into one-line errors.
 

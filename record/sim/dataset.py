@@ -64,22 +64,24 @@ def _complete(spec: EpisodeSpec, out: Path) -> bool:
     return path.is_file() and sidecar_path(path).is_file()
 
 
-def _prepare(out: Path, manifest: dict, overwrite: bool) -> None:
-    """Refuse a folder we would clobber; clean our own leftovers; resume a matching run."""
+def _prepare(out: Path, manifest: dict, overwrite: bool, reuse: bool) -> bool:
+    """Refuse a folder we would clobber; clean our own leftovers; resume a matching run.
+
+    Returns True when ``out`` already holds this very recording, complete, and ``reuse``."""
     existing = out / MANIFEST
     ours = [p for p in out.iterdir() if p.suffix == ".mcap" or p.name.endswith(ANNOTATION_SUFFIX)
             or p.name == MANIFEST or p.name.startswith(TMP_PREFIX)] if out.is_dir() else []
     if overwrite:
         for p in ours:
             p.unlink()
-        return
+        return False
     if out.exists() and not out.is_dir():
         raise ConfigError(f"{out}: exists and is not a folder")
     for p in ours:
         if p.name.startswith(TMP_PREFIX):
             p.unlink()  # a partial file from an interrupted run
     if not out.is_dir() or not any(out.iterdir()):
-        return
+        return False
     if not existing.is_file():
         raise ConfigError(f"{out}: folder exists and is not a recording; pass --overwrite to "
                           "record into it")
@@ -88,9 +90,12 @@ def _prepare(out: Path, manifest: dict, overwrite: bool) -> None:
     except (json.JSONDecodeError, UnicodeDecodeError):
         raise ConfigError(f"{existing}: unreadable manifest; pass --overwrite") from None
     same = old.get("config") == manifest["config"] and old.get("seed") == manifest["seed"]
+    if same and old.get("status") == "complete" and reuse:
+        return True
     if old.get("status") == "complete" or not same:
         why = "holds a complete recording" if same else "holds a recording of another config/seed"
         raise ConfigError(f"{out}: {why}; pass --overwrite to record again")
+    return False
 
 
 def _run(todo: list[EpisodeSpec], cfg: RigConfig, out: Path, workers: int) -> Iterator[int]:
@@ -112,20 +117,23 @@ def _run(todo: list[EpisodeSpec], cfg: RigConfig, out: Path, workers: int) -> It
 
 
 def record_dataset(cfg: RigConfig, out: str | Path, seed: int, preset: str | None = None,
-                   overwrite: bool = False, workers: int = 0,
+                   overwrite: bool = False, workers: int = 0, reuse: bool = False,
                    progress: Callable[[int, int, int], None] | None = None) -> RecordSummary:
     """Record the dataset of ``cfg`` with ``seed`` into ``out`` with ``workers`` processes
     (0 = one per core).
 
     ``progress(done, total, frames)`` is called after each episode. Raises
-    :class:`ConfigError` when ``out`` holds something this run must not overwrite.
+    :class:`ConfigError` when ``out`` holds something this run must not overwrite; with
+    ``reuse``, a complete recording of the same config and seed is kept as it is.
     """
     out = Path(out)
     manifest = {"format": MANIFEST_FORMAT, "status": "in_progress", "preset": preset,
                 "seed": seed, "config": to_dict(cfg), "provenance": provenance()}
-    _prepare(out, manifest, overwrite)
-    out.mkdir(parents=True, exist_ok=True)
     specs = plan_episodes(cfg, seed)
+    if _prepare(out, manifest, overwrite, reuse):
+        size = sum((out / f"{s.episode_id}.mcap").stat().st_size for s in specs)
+        return RecordSummary(out, len(specs), 0, 0, size, 0.0)
+    out.mkdir(parents=True, exist_ok=True)
     manifest["episodes"] = len(specs)
     write_text_atomic(out / MANIFEST, json.dumps(manifest, indent=1) + "\n")
     todo = [s for s in specs if not _complete(s, out)]

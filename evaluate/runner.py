@@ -1,0 +1,220 @@
+"""``unic evaluate``: trained runs and their store in, a results folder out.
+
+For every run (method x seed) under a runs folder: the mean of its last K validations
+(written by training with the shared metric code, as the paper reports), the same metric grid
+for the final checkpoint, inference timing per condition, Table I from the store, and Rerun
+replays of chosen validation episodes. The folder layout is the results contract of
+``docs/architecture.md``, which ``reports`` reads.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import polars as pl
+
+from evaluate.replay import EpisodeReplay, write_replay
+from evaluate.timing import time_conditions
+from store.atomic import atomic_file, write_text_atomic
+from store.errors import DataError
+from store.provenance import provenance
+from store.schema import SUBSETS
+
+__all__ = ["METRICS_SCHEMA", "Run", "evaluate_runs", "find_runs", "summarise"]
+
+METRICS_SCHEMA = {"method": pl.String, "seed": pl.Int64, "objects": pl.String,
+                  "subset": pl.String, "condition": pl.String, "metric": pl.String,
+                  "value": pl.Float64, "n_frames": pl.Int64, "source": pl.String}
+RUN_FILES = ("config.json", "checkpoint.safetensors", "summary.parquet")
+PROTOCOL_KEYS = ("epochs", "val_every", "val_last_k")
+
+
+@dataclass(frozen=True)
+class Run:
+    """A finished training run: its folder and the facts ``evaluate`` checks across runs."""
+
+    method: str
+    seed: int
+    folder: Path
+    protocol: dict[str, int]
+    store: dict[str, Any]
+    labels: dict[str, Any]
+
+
+def _read_run(folder: Path) -> Run:
+    missing = [f for f in RUN_FILES if not (folder / f).is_file()]
+    if missing:
+        raise DataError(f"{folder}: no {missing[0]} (is the run finished?)")
+    try:
+        meta = json.loads((folder / "config.json").read_text())
+        cfg = meta["config"]
+        return Run(meta["method"], int(meta["seed"]), folder,
+                   {k: int(cfg[k]) for k in PROTOCOL_KEYS}, dict(meta["store"]),
+                   dict(cfg["labels"]))
+    except (json.JSONDecodeError, KeyError, TypeError, ValueError) as exc:
+        raise DataError(f"{folder / 'config.json'}: not a run config ({exc})") from None
+
+
+def find_runs(runs: str | Path) -> list[Run]:
+    """Every run under ``runs`` (``<method>/seed<k>/``), checked to belong together.
+
+    Raises :class:`DataError` naming what is missing or mixed: no runs, an unfinished run,
+    methods with different seed sets, or runs of different protocols, labels or stores.
+    """
+    runs = Path(runs)
+    folders = sorted(p.parent for p in runs.glob("*/seed*/config.json"))
+    if not folders:
+        raise DataError(f"{runs}: no training runs (expected <method>/seed<k>/config.json)")
+    found = [_read_run(f) for f in folders]
+    seeds = {m: sorted(r.seed for r in found if r.method == m) for m in {r.method for r in found}}
+    reference = next(iter(seeds.values()))
+    for method, have in sorted(seeds.items()):
+        if have != reference:
+            raise DataError(f"{runs}: mixed runs: {method} has seeds {have}, "
+                            f"other methods {reference}")
+    first = found[0]
+    for run in found[1:]:
+        for what in ("protocol", "labels", "store"):
+            if getattr(run, what) != getattr(first, what):
+                raise DataError(f"{runs}: mixed runs: {run.folder} has {what} "
+                                f"{getattr(run, what)}, {first.folder} has {getattr(first, what)}")
+    return found
+
+
+def summarise(metrics: pl.DataFrame) -> pl.DataFrame:
+    """Per method and cell: mean, sample std (ddof 1) and count over seeds of the
+    ``validation`` rows, NaN values left out."""
+    valid = metrics.filter((pl.col("source") == "validation") & pl.col("value").is_not_nan())
+    return (valid.group_by(["method", "objects", "subset", "condition", "metric"],
+                           maintain_order=True)
+            .agg(pl.col("value").mean().alias("mean"), pl.col("value").std().alias("std"),
+                 pl.len().cast(pl.Int64).alias("n_seeds")))
+
+
+def _tagged(grid: pl.DataFrame, run: Run, source: str) -> pl.DataFrame:
+    return grid.select(
+        pl.lit(run.method).alias("method"), pl.lit(run.seed, pl.Int64).alias("seed"),
+        "objects", "subset", "condition", "metric", pl.col("value").cast(pl.Float64),
+        pl.col("n_frames").cast(pl.Int64), pl.lit(source).alias("source"))
+
+
+def _replay_episodes(frames: Any, per_group: int = 1) -> list[str]:
+    """Validation episodes to replay: per object set, one of each kind of scene."""
+    chosen: list[str] = []
+    for objects in ("seen", "unseen"):
+        for subset in ("single_contact", "all_contact", "no_contact"):
+            mask = (frames.objects == objects) & frames.subsets[subset]
+            if subset == "all_contact":
+                mask &= ~frames.subsets["single_contact"]  # a chain or object contact
+            ids = [e for e in dict.fromkeys(frames.episode_id[mask].tolist()) if e not in chosen]
+            chosen += ids[:per_group]
+    return chosen
+
+
+def _write_replays(model: Any, method: str, store: Any, frames: Any, folder: Path,
+                   episodes: Sequence[str]) -> list[Path]:
+    from unic.validate import evaluate_frames, predict
+
+    if model.cfg.head != "sampling":
+        return []  # the end-to-end baseline predicts no affordance map to show
+    written = []
+    for episode in episodes:
+        index = np.flatnonzero(frames.episode_id == episode)
+        subset = frames.select(index)
+        per_frame = evaluate_frames(model, subset, ["all"])
+        raw = store.frames(episodes=[episode])
+        out = predict(model, subset)
+        offsets = raw.contact_offsets
+        annotation = [raw.contact_values[offsets[i]:offsets[i + 1]] for i in range(len(raw))]
+        wrench = np.where(raw.present["wrench"][:, None], raw.wrench, np.nan)
+        tactile = np.where(raw.present["tactile"][:, None, None, None, None], raw.tactile, np.nan)
+        metric_names = [c for c in per_frame.columns if c in ("chamfer_mm", "point_mm",
+                                                              "noncontact_mae")]
+        replay = EpisodeReplay(
+            episode_id=episode, method=method, time_ns=raw.time_ns, points=raw.points,
+            predicted=out.numpy(), truth=subset.labels.numpy(), annotation=annotation,
+            wrench=wrench, tactile=tactile,
+            metrics={m: per_frame[m].to_numpy() for m in metric_names})
+        written.append(write_replay(folder / f"{method}-{episode}.rrd", replay))
+    return written
+
+
+def _write_parquet(path: Path, table: pl.DataFrame) -> None:
+    with atomic_file(path) as tmp:
+        table.write_parquet(tmp)
+
+
+def evaluate_runs(runs: str | Path, out: str | Path, store_path: str | Path | None = None,
+                  timing_passes: int = 100, replay_methods: Sequence[str] = ("unic",),
+                  device: str = "cpu",
+                  progress: Callable[[int, int, str], None] | None = None) -> Path:
+    """Evaluate every run under ``runs`` into the results folder ``out``; returns ``out``.
+
+    ``store_path`` defaults to the store the runs were trained on (it must be that version).
+    ``progress(done, total, what)`` is called as runs are evaluated.
+    """
+    from store import open_store, table_one
+    from unic.checkpoint import build_model, read_checkpoint
+    from unic.infer import ContactEstimator
+    from unic.labels import LabelConfig
+    from unic.validate import evaluate_grid, load_validation
+
+    found = find_runs(runs)
+    trained_on = found[0].store
+    store = open_store(store_path or trained_on["path"])
+    if store.version != trained_on["version"]:
+        raise DataError(f"{store.path}: store version {store.version}, but the runs were "
+                        f"trained on version {trained_on['version']} of {trained_on['path']}")
+    from store.config import from_mapping
+
+    labels = from_mapping(LabelConfig, found[0].labels, "run labels")
+    val = load_validation(store, labels)
+    out = Path(out)
+    (out / "replays").mkdir(parents=True, exist_ok=True)
+    tables, timings, replays = [], [], []
+    timed: set[str] = set()
+    for i, run in enumerate(found):
+        if progress:
+            progress(i, len(found), f"{run.method} seed {run.seed}")
+        model = build_model(read_checkpoint(run.folder / "checkpoint.safetensors")).to(device)
+        tables.append(_tagged(pl.read_parquet(run.folder / "summary.parquet"), run,
+                              "validation"))
+        tables.append(_tagged(evaluate_grid(model, val), run, "final"))
+        if run.method not in timed:  # one timing per method: the weights do not change it
+            estimator = ContactEstimator(model, device)
+            first = {k: v[0].numpy() for k, v in val.inputs.items() if k != "present"}
+            timings.append(time_conditions(estimator, first, run.method, timing_passes))
+            timed.add(run.method)
+            if run.method in replay_methods:
+                replays += _write_replays(model, run.method, store, val, out / "replays",
+                                          _replay_episodes(val))
+    if progress:
+        progress(len(found), len(found), "done")
+    metrics = pl.concat(tables).cast(METRICS_SCHEMA)
+    _write_parquet(out / "metrics.parquet", metrics)
+    _write_parquet(out / "summary.parquet", summarise(metrics))
+    _write_parquet(out / "timing.parquet", pl.concat(timings))
+    _write_parquet(out / "dataset.parquet", table_one(store))
+    seeds = sorted({r.seed for r in found})
+    first = found[0]
+    evaluation = {
+        "protocol": {"epochs": first.protocol["epochs"], "val_every": first.protocol["val_every"],
+                     "last_k": first.protocol["val_last_k"], "seeds": seeds},
+        "store": {"path": str(store.path), "version": store.version},
+        "runs": [{"method": r.method, "seed": r.seed, "folder": str(r.folder),
+                  "protocol": {"epochs": r.protocol["epochs"],
+                               "val_every": r.protocol["val_every"],
+                               "last_k": r.protocol["val_last_k"]},
+                  "store": {"path": str(store.path), "version": store.version}}
+                 for r in found],
+        "subsets": list(SUBSETS),
+        "replays": [p.name for p in replays],
+        "provenance": provenance(),
+    }
+    write_text_atomic(out / "evaluation.json", json.dumps(evaluation, indent=1) + "\n")
+    return out

@@ -1,0 +1,71 @@
+"""Inference timing per test-time condition (the paper's Table V), on whatever device is here.
+
+Each condition is timed through the inference API a robot program calls
+(:class:`unic.infer.ContactEstimator`), batch 1 and 1,024 points, as the mean of ``passes``
+forward passes after warm-up; the device is recorded by name.
+"""
+
+from __future__ import annotations
+
+import platform
+import time
+from pathlib import Path
+
+import numpy as np
+import polars as pl
+import torch
+
+from store.schema import MODALITIES
+from unic.infer import ContactEstimator
+from unic.validate import conditions_for
+
+__all__ = ["TIMING_SCHEMA", "device_name", "time_conditions"]
+
+TIMING_SCHEMA = {"method": pl.String, "condition": pl.String, "device": pl.String,
+                 "threads": pl.Int64, "points": pl.Int64, "passes": pl.Int64,
+                 "mean_ms": pl.Float64, "std_ms": pl.Float64}
+WARMUP = 10
+
+
+def device_name(device: torch.device) -> str:
+    """A readable name: the GPU model, or the CPU model and thread count."""
+    if device.type == "cuda":
+        return torch.cuda.get_device_name(device)
+    cpu = platform.processor() or platform.machine()
+    try:
+        lines = Path("/proc/cpuinfo").read_text().splitlines()
+        cpu = next(x.split(":", 1)[1].strip() for x in lines if x.startswith("model name"))
+    except (OSError, StopIteration):
+        pass
+    return f"CPU {cpu}"
+
+
+def _sync(device: torch.device) -> None:
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
+
+
+def time_conditions(estimator: ContactEstimator, frame: dict[str, np.ndarray], method: str,
+                    passes: int = 100) -> pl.DataFrame:
+    """Mean and spread (ms) of ``passes`` forward passes of one ``frame`` per condition.
+
+    ``frame`` maps modality names to single-frame arrays (``points`` (M, 3), ...).
+    """
+    device = estimator.device
+    rows = []
+    for cond in conditions_for(estimator.model):
+        missing = tuple(cond.removed)
+        inputs = {m.name: frame[m.name] for m in MODALITIES}
+        for _ in range(WARMUP):  # traces the fast path for this set of missing modalities
+            estimator.predict(**inputs, missing=missing)
+        times = []
+        for _ in range(passes):
+            _sync(device)
+            start = time.perf_counter()
+            estimator.predict(**inputs, missing=missing)
+            _sync(device)
+            times.append(time.perf_counter() - start)
+        ms = np.array(times) * 1e3
+        rows.append((method, cond.name, device_name(device), torch.get_num_threads(),
+                     len(frame["points"]), passes, float(ms.mean()), float(ms.std())))
+    return pl.DataFrame(rows, schema=TIMING_SCHEMA, orient="row")

@@ -1,0 +1,156 @@
+"""`unic evaluate` on real runs: the results contract, the paper's aggregation, timing, replays."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import numpy as np
+import polars as pl
+import pytest
+from rerun.chunk import RrdReader
+
+from evaluate.runner import evaluate_runs, find_runs
+from reports import load_results, render_report
+from store import open_store
+from store.errors import DataError
+from unic.checkpoint import build_model, read_checkpoint
+from unic.config import METHODS, load_train_config
+from unic.train import train_runs
+from unic.validate import conditions_for, evaluate_grid, load_validation
+
+SEEDS = (0, 1)
+
+
+@pytest.fixture(scope="module")
+def runs(tiny_store: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """All four methods, two seeds, a debug protocol on the tiny store."""
+    out = tmp_path_factory.mktemp("runs")
+    train_runs(tiny_store, list(METHODS), list(SEEDS), out,
+               load_train_config("tiny", overrides={"debug": True}), progress=False)
+    return out
+
+
+@pytest.fixture(scope="module")
+def results(runs: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return evaluate_runs(runs, tmp_path_factory.mktemp("results") / "res", timing_passes=3)
+
+
+def test_results_folder_follows_the_contract_and_renders(results, tmp_path):
+    loaded = load_results(results)  # the report's reader checks every file and column
+    assert set(loaded.methods) == set(METHODS) and loaded.seeds == SEEDS
+    written = render_report(results, tmp_path / "report")
+    assert {p.name for p in written} == {"report.md", "report.tex", "report.html",
+                                         "degradation.png"}
+
+
+def test_validation_rows_are_the_mean_of_each_runs_last_validations(runs, results):
+    metrics = pl.read_parquet(results / "metrics.parquet")
+    for run in find_runs(runs):
+        log = pl.read_parquet(run.folder / "log.parquet")
+        last = sorted(log["epoch"].unique())[-run.protocol["val_last_k"]:]
+        expected = (log.filter(pl.col("epoch").is_in(last) & pl.col("value").is_not_nan())
+                    .group_by("objects", "subset", "condition", "metric")
+                    .agg(pl.col("value").mean()))
+        mine = metrics.filter((pl.col("method") == run.method) & (pl.col("seed") == run.seed)
+                              & (pl.col("source") == "validation"))
+        joined = expected.join(mine, on=["objects", "subset", "condition", "metric"])
+        assert len(joined) == len(expected) > 0
+        np.testing.assert_allclose(joined["value"], joined["value_right"], rtol=1e-6)
+    summary = pl.read_parquet(results / "summary.parquet")
+    cell = summary.filter((pl.col("method") == "unic") & (pl.col("condition") == "all")
+                          & (pl.col("metric") == "chamfer_mm") & (pl.col("objects") == "unseen"))
+    per_seed = metrics.filter((pl.col("method") == "unic") & (pl.col("condition") == "all")
+                              & (pl.col("metric") == "chamfer_mm")
+                              & (pl.col("objects") == "unseen")
+                              & (pl.col("source") == "validation"))["value"]
+    assert cell["n_seeds"][0] == len(SEEDS)
+    assert cell["mean"][0] == pytest.approx(per_seed.mean())
+    assert cell["std"][0] == pytest.approx(per_seed.std(ddof=1))
+
+
+def test_final_rows_equal_the_checkpoints_grid(runs, results, tiny_store):
+    run = next(r for r in find_runs(runs) if r.method == "unic_nomask" and r.seed == 1)
+    model = build_model(read_checkpoint(run.folder / "checkpoint.safetensors"))
+    grid = evaluate_grid(model, load_validation(open_store(tiny_store),
+                                                load_train_config("tiny").labels))
+    final = pl.read_parquet(results / "metrics.parquet").filter(
+        (pl.col("method") == "unic_nomask") & (pl.col("seed") == 1)
+        & (pl.col("source") == "final"))
+    joined = grid.join(final, on=["objects", "subset", "condition", "metric"])
+    assert len(joined) == len(grid)
+    np.testing.assert_allclose(joined["value"], joined["value_right"], rtol=1e-5)
+
+
+def test_timing_has_every_condition_a_method_can_lose(results):
+    timing = pl.read_parquet(results / "timing.parquet")
+    assert (timing["mean_ms"] > 0).all() and (timing["points"] == 1024).all()
+    assert timing["device"].str.starts_with("CPU").all()
+    by_method = {m: set(g["condition"]) for (m,), g in timing.group_by("method")}
+    assert len(by_method["unic"]) == 5
+    assert by_method["visual"] == {"all", "no_rotation"}
+
+
+def test_replays_read_back_with_the_predicted_and_true_maps(results, tiny_store):
+    replays = sorted((results / "replays").glob("unic-*.rrd"))
+    assert replays
+    store = open_store(tiny_store)
+    for path in replays:
+        episode = path.stem.removeprefix("unic-")
+        frames = store.frames(episodes=[episode])
+        reader = RrdReader(path)
+        assert reader.blueprints()  # a default layout travels with the file
+        rows: dict[str, int] = {}
+        clouds: dict[int, np.ndarray] = {}
+        for chunk in reader.stream():
+            rows[chunk.entity_path] = rows.get(chunk.entity_path, 0) + chunk.num_rows
+            if chunk.entity_path == "/true/cloud":
+                batch = chunk.to_record_batch()
+                for frame, pos in zip(batch.column("frame").to_pylist(),
+                                      batch.column("Points3D:positions"), strict=True):
+                    clouds[frame] = np.asarray(pos.values.flatten()).reshape(-1, 3)
+        for entity in ("/predicted/cloud", "/true/cloud", "/predicted/patch",
+                       "/true/annotation", "/tactile/left", "/tactile/right"):
+            assert rows[entity] == len(frames), (path.name, entity)
+        assert rows["/wrench/series/fx"] == int(frames.present["wrench"].sum())
+        assert "/metrics/chamfer_mm" in rows or "/metrics/noncontact_mae" in rows
+        np.testing.assert_array_equal(clouds[0], frames.points[0])
+
+
+def _copy(runs: Path, tmp_path: Path) -> Path:
+    dst = tmp_path / "runs"
+    shutil.copytree(runs, dst)
+    return dst
+
+
+def test_mixed_or_unfinished_runs_are_refused_naming_what_is_wrong(runs, tmp_path):
+    with pytest.raises(DataError, match="no training runs"):
+        find_runs(tmp_path)
+    mixed = _copy(runs, tmp_path)
+    shutil.rmtree(mixed / "visual" / "seed1")
+    with pytest.raises(DataError, match=r"mixed runs: visual has seeds \[0\]"):
+        find_runs(mixed)
+    shutil.copytree(runs / "visual" / "seed1", mixed / "visual" / "seed1")
+    (mixed / "e2e" / "seed0" / "summary.parquet").unlink()
+    with pytest.raises(DataError, match=r"e2e/seed0: no summary.parquet"):
+        find_runs(mixed)
+
+
+def test_a_store_of_another_version_is_refused(runs, tiny_store, tmp_path, synthetic_episode):
+    from ingest import ingest, load_ingest_config
+
+    other = tmp_path / "store"
+    shutil.copytree(tiny_store, other, symlinks=True)
+    (tmp_path / "extra").mkdir()
+    synthetic_episode(tmp_path / "extra", "extra-episode")
+    assert ingest([tmp_path / "extra"], other, load_ingest_config(), workers=1).changed
+    with pytest.raises(DataError, match="store version 2, but the runs were trained on version 1"):
+        evaluate_runs(runs, tmp_path / "res", store_path=other, timing_passes=1)
+
+
+def test_conditions_follow_the_methods_inputs(runs):
+    for run in find_runs(runs):
+        model = build_model(read_checkpoint(run.folder / "checkpoint.safetensors"))
+        names = {c.name for c in conditions_for(model)}
+        assert names == ({"all", "no_rotation"} if run.method == "visual" else
+                         {"all", "no_rotation", "no_tactile", "no_wrench", "no_wrench_tactile"})

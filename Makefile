@@ -5,7 +5,7 @@ setup:
 	./scripts/setup.sh
 
 demo: setup
-	.venv/bin/unic record --preset demo --out demo-out/recording --overwrite
+	.venv/bin/unic demo --out demo-out
 
 lint:
 	.venv/bin/ruff check .

@@ -12,8 +12,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from configs import load_layered
 from record.contract import NOMINAL_RATE_HZ, STREAMS, stream
-from store.config import from_mapping, load_toml, merge, to_dict
+from store.config import to_dict
 from store.schema import NUM_POINTS
 
 __all__ = [
@@ -158,9 +159,4 @@ def load_ingest_config(path: str | Path | None = None,
 
     Unknown keys and mistyped values raise :class:`store.errors.ConfigError` naming them.
     """
-    cfg = IngestConfig()
-    if path is not None:
-        cfg = from_mapping(IngestConfig, load_toml(path), str(path))
-    if overrides:
-        cfg = merge(cfg, overrides, "command line")
-    return cfg
+    return load_layered(IngestConfig(), "ingest", None, path, overrides)

@@ -13,7 +13,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from store.config import from_mapping, load_toml, merge, to_dict
+from configs import load_layered
+from store.config import from_mapping, to_dict
 from store.errors import ConfigError
 from unic.labels import LabelConfig
 from unic.model import ModelConfig
@@ -102,17 +103,7 @@ def load_train_config(preset: str | None = None, path: str | Path | None = None,
                       overrides: dict[str, Any] | None = None) -> TrainConfig:
     """Protocol from code defaults, then a preset (``configs/train/<preset>.toml``), then a user
     TOML file, then overrides (a nested mapping, e.g. ``{"model": {"width": 32}}``)."""
-    from configs import preset_path
-
-    cfg = TrainConfig()
-    if preset:
-        source = preset_path("train", preset)
-        cfg = merge(cfg, load_toml(source), str(source))
-    if path:
-        cfg = merge(cfg, load_toml(path), str(path))
-    if overrides:
-        cfg = merge(cfg, overrides, "command line")
-    return cfg
+    return load_layered(TrainConfig(), "train", preset, path, overrides)
 
 
 def method_model(cfg: TrainConfig, method: str) -> ModelConfig:

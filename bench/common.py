@@ -4,17 +4,13 @@ from __future__ import annotations
 
 import os
 import platform
-from pathlib import Path
+
+from store.provenance import cpu_model
 
 
 def machine() -> str:
     """One line: CPU model, cores, memory, Python and OS."""
-    cpu = platform.processor() or platform.machine()
-    try:
-        lines = Path("/proc/cpuinfo").read_text().splitlines()
-        cpu = next(line.split(":", 1)[1].strip() for line in lines if line.startswith("model name"))
-    except (OSError, StopIteration):
-        pass
+    cpu = cpu_model()
     try:
         mem = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") / 2**30
     except (ValueError, OSError):

@@ -1,7 +1,7 @@
 """Ingest speed: frames/s, and ingest time against a raw MCAP read of the same files.
 
-    python bench/ingest_speed.py --preset tiny                 # records into a temp folder
-    python bench/ingest_speed.py --data data/paper --workers 2 # takes a recorded folder
+    python -m bench.ingest_speed --preset tiny                 # records into a temp folder
+    python -m bench.ingest_speed --data data/paper --workers 2 # takes a recorded folder
 
 Steps: (1) record the preset unless ``--data`` holds recordings; (2) raw read: iterate every
 message of every file with ``mcap``'s reader, no decoding, first in one process, then in a
@@ -19,7 +19,6 @@ import concurrent.futures as cf
 import json
 import multiprocessing
 import os
-import platform
 import shutil
 import tempfile
 import time
@@ -28,11 +27,7 @@ from typing import Any
 
 import numpy as np
 
-
-def machine() -> dict[str, Any]:
-    """Where the figures come from."""
-    return {"platform": platform.platform(), "processor": platform.processor() or
-            platform.machine(), "cores": os.cpu_count(), "python": platform.python_version()}
+from bench.common import machine
 
 
 def record(preset: str, out: Path, seed: int) -> float:
@@ -173,10 +168,8 @@ def main() -> None:
 
 
 def _print(figures: dict[str, Any]) -> None:
-    m = figures["machine"]
     w = figures["workers"]
-    print(f"machine: {m['platform']}, {m['processor']}, {m['cores']} cores, "
-          f"Python {m['python']}")
+    print(f"machine: {figures['machine']}")
     print(f"data: {figures['files']} files, {figures['bytes'] / 1e6:.0f} MB, "
           f"{figures['messages']} messages")
     print(f"raw mcap read (no decoding): {figures['raw_read_1_s']:.2f} s in 1 process, "

@@ -7,14 +7,13 @@ forward passes after warm-up; the device is recorded by name.
 
 from __future__ import annotations
 
-import platform
 import time
-from pathlib import Path
 
 import numpy as np
 import polars as pl
 import torch
 
+from store.provenance import cpu_model
 from store.schema import MODALITIES
 from unic.infer import ContactEstimator
 from unic.validate import conditions_for
@@ -31,13 +30,7 @@ def device_name(device: torch.device) -> str:
     """A readable name: the GPU model, or the CPU model and thread count."""
     if device.type == "cuda":
         return torch.cuda.get_device_name(device)
-    cpu = platform.processor() or platform.machine()
-    try:
-        lines = Path("/proc/cpuinfo").read_text().splitlines()
-        cpu = next(x.split(":", 1)[1].strip() for x in lines if x.startswith("model name"))
-    except (OSError, StopIteration):
-        pass
-    return f"CPU {cpu}"
+    return f"CPU {cpu_model()}"
 
 
 def _sync(device: torch.device) -> None:

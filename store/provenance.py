@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import importlib.metadata
+import os
 import platform
 import subprocess
 from pathlib import Path
 from typing import Any
 
-__all__ = ["provenance", "tool_version"]
+__all__ = ["cpu_model", "provenance", "tool_version"]
 
 _PACKAGES = ("numpy", "torch", "pyarrow", "polars", "mcap", "mcap-ros2-support", "rosbags",
              "open3d", "rerun-sdk", "fpsample", "safetensors")
@@ -35,6 +36,15 @@ def _git_commit() -> str | None:
     return out.stdout.strip() + ("-dirty" if dirty else "")
 
 
+def cpu_model() -> str:
+    """The CPU's model name (``/proc/cpuinfo``), else what ``platform`` knows."""
+    try:
+        lines = Path("/proc/cpuinfo").read_text().splitlines()
+        return next(x.split(":", 1)[1].strip() for x in lines if x.startswith("model name"))
+    except (OSError, StopIteration):
+        return platform.processor() or platform.machine()
+
+
 def provenance() -> dict[str, Any]:
     """What produced an output: tool version, git commit, package versions and machine."""
     versions = {}
@@ -48,6 +58,7 @@ def provenance() -> dict[str, Any]:
         "tool_version": tool_version(),
         "git_commit": _git_commit(),
         "python": platform.python_version(),
-        "machine": f"{platform.machine()} {platform.system()} {platform.release()}",
+        "machine": f"{cpu_model()}, {os.cpu_count()} cores; {platform.system()} "
+                   f"{platform.release()}",
         "packages": versions,
     }

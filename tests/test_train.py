@@ -29,7 +29,7 @@ TINY = load_train_config("tiny")
 @pytest.fixture(scope="module")
 def runs(tiny_store: Path, tmp_path_factory: pytest.TempPathFactory):
     out = tmp_path_factory.mktemp("runs")
-    results = train_runs(tiny_store, list(METHODS), [0], out, TINY, progress=False)
+    results = train_runs(tiny_store, list(METHODS), [0], out, TINY)
     return out, {r.method: r for r in results}
 
 
@@ -86,7 +86,7 @@ TINY_LABELS = {"sigma_mm": TINY.labels.sigma_mm, "scale": TINY.labels.scale}
 
 def test_resume_gives_the_uninterrupted_result(tiny_store, tmp_path):
     cfg = load_train_config("tiny", overrides={"epochs": 4, "val_every": 2})
-    train_runs(tiny_store, ["unic"], [1], tmp_path / "a", cfg, progress=False)
+    train_runs(tiny_store, ["unic"], [1], tmp_path / "a", cfg)
 
     class StopError(Exception):
         pass
@@ -96,10 +96,10 @@ def test_resume_gives_the_uninterrupted_result(tiny_store, tmp_path):
             raise StopError
 
     with pytest.raises(StopError):
-        train_runs(tiny_store, ["unic"], [1], tmp_path / "b", cfg, progress=False, on_epoch=stop)
+        train_runs(tiny_store, ["unic"], [1], tmp_path / "b", cfg, on_epoch=stop)
     with pytest.raises(ConfigError, match="run exists; resume it"):
-        train_runs(tiny_store, ["unic"], [1], tmp_path / "b", cfg, progress=False)
-    train_runs(tiny_store, ["unic"], [1], tmp_path / "b", cfg, resume=True, progress=False)
+        train_runs(tiny_store, ["unic"], [1], tmp_path / "b", cfg)
+    train_runs(tiny_store, ["unic"], [1], tmp_path / "b", cfg, resume=True)
     a, b = run_dir(tmp_path / "a", "unic", 1), run_dir(tmp_path / "b", "unic", 1)
     wa, wb = load_file(str(a / CHECKPOINT)), load_file(str(b / CHECKPOINT))
     assert wa.keys() == wb.keys()
@@ -115,12 +115,12 @@ def test_resume_refuses_another_config(runs, tiny_store):
     other = load_train_config("tiny", overrides={"lr": 1e-3, "model": {"width": 32}})
     with pytest.raises(CheckpointError, match=r"another config \(differs in config.lr, "
                                               r"config.model.width\)"):
-        train_runs(tiny_store, ["unic"], [0], out, other, resume=True, progress=False)
+        train_runs(tiny_store, ["unic"], [0], out, other, resume=True)
 
 
 def test_finished_run_resumes_to_its_result(runs, tiny_store):
     out, results = runs
-    again = train_runs(tiny_store, ["visual"], [0], out, TINY, resume=True, progress=False)
+    again = train_runs(tiny_store, ["visual"], [0], out, TINY, resume=True)
     assert again[0].losses == results["visual"].losses
     assert again[0].summary.equals(results["visual"].summary)
 
@@ -128,7 +128,7 @@ def test_finished_run_resumes_to_its_result(runs, tiny_store):
 def test_debug_shrinks_a_run(tiny_store, tmp_path):
     cfg = load_train_config("bench", overrides={"debug": True, "batch_size": 4})
     assert resolve(cfg, "unic").epochs == 2
-    train_runs(tiny_store, ["visual"], [0], tmp_path, cfg, progress=False)
+    train_runs(tiny_store, ["visual"], [0], tmp_path, cfg)
     loss = pl.read_parquet(run_dir(tmp_path, "visual", 0) / "loss.parquet")
     assert loss["step"].to_list() == [3, 6]
 
@@ -154,7 +154,7 @@ def test_config_errors_name_the_problem(tiny_store, tmp_path):
     with pytest.raises(ConfigError, match="mask_ratio must lie in"):
         load_train_config(overrides=parse_overrides(["model.mask_ratio=1.5"]))
     with pytest.raises(ConfigError, match="unknown method 'gpt'"):
-        train_runs(tiny_store, ["gpt"], [0], tmp_path, TINY, progress=False)
+        train_runs(tiny_store, ["gpt"], [0], tmp_path, TINY)
     assert parse_overrides(["model.width=32", "device=cpu", "betas=[0.9, 0.95]"]) == \
         {"model": {"width": 32}, "device": "cpu", "betas": [0.9, 0.95]}
 

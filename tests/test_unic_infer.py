@@ -26,7 +26,7 @@ def run(tiny_store: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A debug-trained UNIC run on the tiny store."""
     out = tmp_path_factory.mktemp("infer-runs")
     cfg = load_train_config("tiny", overrides={"debug": True})
-    train_runs(tiny_store, ["unic"], [0], out, cfg, progress=False)
+    train_runs(tiny_store, ["unic"], [0], out, cfg)
     return run_dir(out, "unic", 0)
 
 

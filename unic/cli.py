@@ -167,8 +167,10 @@ def train(
         overrides["debug"] = True
     cfg = load_train_config(preset, config, overrides)
     console = Console()
-    results = train_runs(store, method or list(METHODS), seed or [0], out, cfg, resume=resume,
-                         progress=progress, console=console if verbose else None)
+    with _progress("train") as update:
+        results = train_runs(store, method or list(METHODS), seed or [0], out, cfg,
+                             resume=resume, progress=update if progress else None,
+                             console=console if verbose else None)
     for r in results:
         console.print(grid_table(r.summary, f"{r.method} seed {r.seed}: mean of the last "
                                  "validations"))
@@ -265,8 +267,9 @@ def demo(
             typer.echo(f"error: {failure.message}", err=True)
         raise typer.Exit(1)
     console.rule(f"3/5 train {', '.join(METHODS)} ('{protocol}' protocol)")
-    train_runs(folders["store"], list(METHODS), [seed], folders["runs"],
-               load_train_config(protocol), resume=True)
+    with _progress("train") as update:
+        train_runs(folders["store"], list(METHODS), [seed], folders["runs"],
+                   load_train_config(protocol), resume=True, progress=update)
     console.rule("4/5 evaluate")
     with _progress("evaluate") as update:
         evaluate_runs(folders["runs"], folders["results"],

@@ -24,12 +24,11 @@ nccl on CUDA); only rank 0 validates and writes. Entry point: ``unic train`` (un
 
 from __future__ import annotations
 
-import contextlib
 import json
 import math
 import os
 import time
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -51,7 +50,10 @@ from unic.data import FrameSet, load_frames
 from unic.model import UNIC
 from unic.validate import GRID_SCHEMA, evaluate_grid, grid_table, load_validation
 
-__all__ = ["EpochEvent", "RunResult", "run_dir", "train_runs"]
+__all__ = ["EpochEvent", "Progress", "RunResult", "run_dir", "train_runs"]
+
+Progress = Callable[[int, int, str], None]
+"""``progress(steps done, steps in all runs, what is training)``."""
 
 DEBUG_STEPS = 3  # steps per epoch in a debug run
 DEBUG_VAL_FRAMES = 64  # validation frames per object set in a debug run
@@ -336,44 +338,31 @@ def _restore(path: Path, resolved: dict[str, Any], model: UNIC,
     return int(ckpt.meta["epoch"])
 
 
-@contextlib.contextmanager
-def _progress(enabled: bool, total: int) -> Iterator[Callable[[int, str | None], None]]:
-    """A rich progress bar over all steps of all runs; yields ``advance(steps, text)``
-    (``text`` None keeps the description)."""
-    if not enabled:
-        yield lambda steps, text: None
-        return
-    from rich.progress import (
-        BarColumn,
-        MofNCompleteColumn,
-        Progress,
-        TextColumn,
-        TimeElapsedColumn,
-        TimeRemainingColumn,
-    )
+def _stepper(progress: Progress | None, total: int) -> Callable[[int, str | None], None]:
+    """``advance(steps, text)`` that reports (steps done, ``total``, text) to ``progress``."""
+    done, label = 0, ""
 
-    columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
-               TimeElapsedColumn(), TimeRemainingColumn())
-    with Progress(*columns) as bar:
-        task = bar.add_task("training", total=total)
+    def advance(steps: int, text: str | None) -> None:
+        nonlocal done, label
+        done, label = done + steps, text or label
+        if progress is not None:
+            progress(done, total, label)
 
-        def advance(steps: int, text: str | None) -> None:
-            bar.update(task, advance=steps, **({"description": text} if text else {}))
-
-        yield advance
+    return advance
 
 
 def train_runs(store: str | Path | Any, methods: Sequence[str], seeds: Sequence[int],
                out: str | Path, config: TrainConfig, resume: bool = False,
-               progress: bool = True, console: Any = None,
+               progress: Progress | None = None, console: Any = None,
                on_epoch: Callable[[EpochEvent], None] | None = None) -> list[RunResult]:
     """Train every method of ``methods`` with every seed of ``seeds`` into ``out``.
 
     ``store`` is a store folder (opened with ``store.open_store``) or an opened store.
     ``resume`` continues runs that have a checkpoint (a finished run is not trained again);
-    without it, an existing run folder is a :class:`ConfigError`. ``progress`` shows a rich
-    progress bar; ``console`` (a ``rich.console.Console``) receives each validation as a
-    compact table and the final summaries. ``on_epoch`` is called after every epoch's
+    without it, an existing run folder is a :class:`ConfigError`. ``progress(steps done,
+    steps in all, text)`` is called after every step (rank 0); ``console`` (a
+    ``rich.console.Console``) receives each validation as a compact table and the final
+    summaries. ``on_epoch`` is called after every epoch's
     checkpoint. Under torchrun every process calls this; only rank 0 returns results.
     """
     unknown = [m for m in methods if m not in METHODS]
@@ -398,7 +387,7 @@ def train_runs(store: str | Path | Any, methods: Sequence[str], seeds: Sequence[
 
 
 def _train_all(store: str | Path | Any, methods: Sequence[str], seeds: Sequence[int],
-               out: str | Path, config: TrainConfig, resume: bool, progress: bool,
+               out: str | Path, config: TrainConfig, resume: bool, progress: Progress | None,
                console: Any, on_epoch: Callable[[EpochEvent], None] | None, world: _Dist,
                device: torch.device) -> list[RunResult]:
     if isinstance(store, str | Path):
@@ -423,11 +412,11 @@ def _train_all(store: str | Path | Any, methods: Sequence[str], seeds: Sequence[
             on_epoch(event)
 
     results = []
-    with _progress(progress and world.main, total) as bar:
-        for method in methods:
-            for seed in seeds:
-                results.append(_train_one(store_path, opened, data, val, method, seed,
-                                          Path(out), config, resume, world, device, bar, report))
+    bar = _stepper(progress if world.main else None, total)
+    for method in methods:
+        for seed in seeds:
+            results.append(_train_one(store_path, opened, data, val, method, seed, Path(out),
+                                      config, resume, world, device, bar, report))
     if console is not None and world.main:
         for r in results:
             console.print(grid_table(r.summary, f"{r.method} seed {r.seed}: mean of the last "

@@ -71,12 +71,14 @@ def find_runs(runs: str | Path) -> list[Run]:
     if not folders:
         raise DataError(f"{runs}: no training runs (expected <method>/seed<k>/config.json)")
     found = [_read_run(f) for f in folders]
-    seeds = {m: sorted(r.seed for r in found if r.method == m) for m in {r.method for r in found}}
-    reference = next(iter(seeds.values()))
-    for method, have in sorted(seeds.items()):
-        if have != reference:
-            raise DataError(f"{runs}: mixed runs: {method} has seeds {have}, "
-                            f"other methods {reference}")
+    methods = sorted({r.method for r in found})
+    seeds = {m: {r.seed for r in found if r.method == m} for m in methods}
+    every = set().union(*seeds.values())
+    lacking = [f"{m} lacks seeds {sorted(every - have)}" for m, have in seeds.items()
+               if have != every]
+    if lacking:
+        raise DataError(f"{runs}: mixed runs: {'; '.join(lacking)} "
+                        f"(seeds in the folder: {sorted(every)})")
     first = found[0]
     for run in found[1:]:
         for what in ("protocol", "labels", "store"):

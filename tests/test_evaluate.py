@@ -27,7 +27,7 @@ def runs(tiny_store: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
     """All four methods, two seeds, a debug protocol on the tiny store."""
     out = tmp_path_factory.mktemp("runs")
     train_runs(tiny_store, list(METHODS), list(SEEDS), out,
-               load_train_config("tiny", overrides={"debug": True}), progress=False)
+               load_train_config("tiny", overrides={"debug": True}))
     return out
 
 
@@ -128,7 +128,8 @@ def test_mixed_or_unfinished_runs_are_refused_naming_what_is_wrong(runs, tmp_pat
         find_runs(tmp_path)
     mixed = _copy(runs, tmp_path)
     shutil.rmtree(mixed / "visual" / "seed1")
-    with pytest.raises(DataError, match=r"mixed runs: visual has seeds \[0\]"):
+    with pytest.raises(DataError,
+                       match=r"visual lacks seeds \[1\] \(seeds in the folder: \[0, 1\]\)"):
         find_runs(mixed)
     shutil.copytree(runs / "visual" / "seed1", mixed / "visual" / "seed1")
     (mixed / "e2e" / "seed0" / "summary.parquet").unlink()

@@ -23,6 +23,7 @@ __all__ = [
     "cylinder",
     "prism",
     "pyramid",
+    "regular_polygon",
     "sphere",
 ]
 

@@ -8,7 +8,6 @@ sidecar is written from the exact ground truth, in the annotation tool's format.
 
 from __future__ import annotations
 
-import zlib
 from dataclasses import dataclass
 
 import numpy as np
@@ -23,8 +22,8 @@ from record.sim.physics import marker_field, object_wrench, pad_loads, sensor_wr
 from record.sim.scene import TABLE, Scenario, build_scenario
 from record.writer import image_32fc2, pointcloud2, pose_stamped, wrench_stamped
 
-__all__ = ["CameraPath", "Episode", "EpisodeSpec", "Message", "SensorModel", "episode_crc",
-           "plan_episodes", "simulate_episode"]
+__all__ = ["CameraPath", "Episode", "EpisodeSpec", "Message", "SensorModel", "plan_episodes",
+           "simulate_episode"]
 
 EPOCH_NS = 1_767_225_600 * 1_000_000_000  # 2026-01-01T00:00:00Z: recordings start here
 BASE_ORIGIN = np.array([-0.45, 0.0, 0.0])
@@ -236,10 +235,3 @@ def _annotation(spec: EpisodeSpec, info: EpisodeInfo, scen: Scenario, camera: Ca
         ann.points = in_camera(0.0)
     return ann
 
-
-def episode_crc(episode: Episode) -> int:
-    """A checksum of the decoded content (for determinism checks)."""
-    crc = 0
-    for m in episode.messages:
-        crc = zlib.crc32(repr((m.role, m.log_ns, m.content)).encode(), crc)
-    return crc

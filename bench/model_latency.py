@@ -1,9 +1,9 @@
 """Forward latency of UNIC per missing-modality condition (Table V) and training frames/s.
 
-    python bench/model_latency.py                      # default model, 2 threads
-    python bench/model_latency.py --compile            # also torch.compile (≈35 s per condition)
-    python bench/model_latency.py --sweep              # latency and training speed of other sizes
-    python bench/model_latency.py --json out.json
+    python -m bench.model_latency                      # default model, 2 threads
+    python -m bench.model_latency --compile            # also torch.compile (≈35 s per condition)
+    python -m bench.model_latency --sweep              # latency and training speed of other sizes
+    python -m bench.model_latency --json out.json
 
 Batch 1, 1,024 points, mean of 100 passes after 20 warm-up passes, per condition. The machine is
 often shared with other jobs, and interference only ever adds time: every variant is timed in
@@ -31,7 +31,6 @@ import argparse
 import json
 import math
 import os
-import platform
 import statistics
 import time
 import warnings
@@ -41,6 +40,7 @@ from pathlib import Path
 import torch
 import torch.nn.functional as F
 
+from bench.common import machine as common_machine
 from store.schema import CONDITIONS
 from unic.config import METHODS, TrainConfig, method_model
 from unic.infer import ContactEstimator, Skipping
@@ -51,21 +51,18 @@ SWEEP = {
     "w32-t4": {"width": 32, "tokens": 4, "tactile_width": 16, "pointnet": (32, 64),
                "head_hidden": (32, 32), "state_hidden": 32},
     "w64-t4": {"tokens": 4},
-    "w64-t8 (default)": {},
-    "w64-t8-pn32": {"pointnet": (32, 64), "head_hidden": (32, 32)},
-    "w96-t8": {"width": 96, "pointnet": (64, 128), "head_hidden": (96, 96)},
+    "w64-t8": {"tokens": 8},
+    "w64-t16 (default)": {},
+    "w64-t32": {"tokens": 32},
+    "w64-t16-pn32": {"pointnet": (32, 64), "head_hidden": (32, 32)},
+    "w96-t16": {"width": 96, "pointnet": (64, 128), "head_hidden": (96, 96)},
 }
 
 
 def machine() -> str:
-    cpu = platform.processor() or platform.machine()
-    try:
-        with Path("/proc/cpuinfo").open() as fh:
-            cpu = next(line.split(":", 1)[1].strip() for line in fh if "model name" in line)
-    except (OSError, StopIteration):
-        pass
-    return (f"{cpu}, {os.cpu_count()} logical CPUs, torch {torch.__version__}, "
-            f"{torch.get_num_threads()} threads, load average {os.getloadavg()[0]:.2f}")
+    """The common machine line, plus torch's thread count and the load while measuring."""
+    return (f"{common_machine()}; torch {torch.__version__}, {torch.get_num_threads()} "
+            f"threads, load average {os.getloadavg()[0]:.2f}")
 
 
 def frame(batch: int = 1, seed: int = 0) -> dict[str, torch.Tensor]:

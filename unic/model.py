@@ -53,7 +53,7 @@ class ModelConfig:
     modalities: tuple[str, ...] = MODALITY_NAMES
     head: Literal["sampling", "regression"] = "sampling"
     width: int = 64
-    tokens: int = 8
+    tokens: int = 16
     heads: int = 4
     trunk_layers: int = 2
     mlp_ratio: int = 2

@@ -3,13 +3,16 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from record.sim.config import RigConfig
 
 __all__ = ["load_rig_config"]
 
 
 def load_rig_config(preset: str | None = "paper", path: str | Path | None = None,
-                    overrides: dict[str, Any] | None = None):
+                    overrides: dict[str, Any] | None = None) -> RigConfig:
     """Rig config from code defaults, then a preset, then a user TOML file, then overrides."""
     from configs import load_layered
     from record.sim.config import RigConfig

@@ -16,14 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from record.contract import (
-    ANNOTATION_FORMAT,
-    ANNOTATION_SUFFIX,
-    CONTACT_KINDS,
-    CONTACT_SURFACES,
-    OBJECT_SETS,
-    stream,
-)
+from record.contract import ANNOTATION_FORMAT, ANNOTATION_SUFFIX, check_labels, stream
 from store.atomic import write_text_atomic
 from store.errors import DataError
 
@@ -89,14 +82,13 @@ def read_annotation(path: str | Path) -> ContactAnnotation:
     path = Path(path)
     try:
         doc = json.loads(path.read_text())
+        if not isinstance(doc, dict):
+            raise ValueError(f"not a JSON object but a {type(doc).__name__}")
         if doc.get("format") != ANNOTATION_FORMAT:
             raise ValueError(f"format is {doc.get('format')!r}, expected {ANNOTATION_FORMAT!r}")
         if doc.get("unit", "m") != "m":
             raise ValueError(f"unit is {doc['unit']!r}, expected 'm'")
-        for key, allowed in (("object_set", OBJECT_SETS), ("contact_kind", CONTACT_KINDS),
-                             ("contact_surface", CONTACT_SURFACES)):
-            if doc[key] not in allowed:
-                raise ValueError(f"{key} {doc[key]!r} is not one of {allowed}")
+        check_labels(doc["object_set"], doc["contact_kind"], doc["contact_surface"])
         ann = ContactAnnotation(
             episode_id=str(doc["episode_id"]), object=str(doc["object"]),
             object_set=doc["object_set"], contact_kind=doc["contact_kind"],
@@ -112,6 +104,8 @@ def read_annotation(path: str | Path) -> ContactAnnotation:
             raise ValueError(f"mode {doc['mode']!r} is neither 'static' nor 'per_frame'")
     except FileNotFoundError:
         raise DataError(f"{path}: annotation file not found") from None
+    except OSError as exc:
+        raise DataError(f"{path}: cannot read the annotation ({exc.strerror or exc})") from None
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise DataError(f"{path}: not valid JSON ({exc})") from None
     except KeyError as exc:
@@ -122,7 +116,13 @@ def read_annotation(path: str | Path) -> ContactAnnotation:
 
 
 def _points(value: object) -> np.ndarray:
-    pts = np.asarray(value, dtype=np.float64).reshape(-1, 3)
+    """A JSON list of ``[x, y, z]`` triples (``[]``: none) as an (N, 3) array."""
+    pts = np.asarray(value, dtype=np.float64)
+    if pts.shape == (0,):
+        pts = pts.reshape(0, 3)
+    if pts.ndim != 2 or pts.shape[1] != 3:
+        raise ValueError(f"annotated points must be a list of [x, y, z] triples, got an array "
+                         f"of shape {pts.shape}")
     if not np.isfinite(pts).all():
         raise ValueError("annotated points contain NaN or infinite values")
     return pts

@@ -15,6 +15,7 @@ from typing import Literal
 __all__ = [
     "ANNOTATION_FORMAT",
     "ANNOTATION_SUFFIX",
+    "CAMERAS",
     "CONTACT_KINDS",
     "CONTACT_SURFACES",
     "EPISODE_METADATA",
@@ -22,12 +23,14 @@ __all__ = [
     "NOMINAL_RATE_HZ",
     "OBJECT_SETS",
     "PROFILE",
+    "RIGS",
     "SCHEMA_ENCODING",
     "STREAMS",
     "TACTILE_ENCODING",
     "TACTILE_GRID",
     "EpisodeInfo",
     "Stream",
+    "check_labels",
     "stream",
 ]
 
@@ -55,9 +58,29 @@ ANNOTATION_FORMAT = "unic.contact-annotation/1"
 ContactKind = Literal["none", "point", "line", "patch", "chain"]
 ContactSurface = Literal["none", "table", "object"]
 ObjectSet = Literal["seen", "unseen"]
+Rig = Literal["sim", "real"]
+Camera = Literal["static", "moving"]
 CONTACT_KINDS: tuple[str, ...] = ("none", "point", "line", "patch", "chain")
 CONTACT_SURFACES: tuple[str, ...] = ("none", "table", "object")
 OBJECT_SETS: tuple[str, ...] = ("seen", "unseen")
+RIGS: tuple[str, ...] = ("sim", "real")
+CAMERAS: tuple[str, ...] = ("static", "moving")
+
+
+def _check_one_of(name: str, value: object, allowed: tuple[str, ...]) -> None:
+    if value not in allowed:
+        raise ValueError(f"{name} {value!r} is not one of {allowed}")
+
+
+def check_labels(object_set: object, contact_kind: object, contact_surface: object) -> None:
+    """Raise ``ValueError`` when a label is outside the contract's vocabulary, or when
+    ``contact_kind`` and ``contact_surface`` disagree on contact (``"none"`` only together)."""
+    _check_one_of("object_set", object_set, OBJECT_SETS)
+    _check_one_of("contact_kind", contact_kind, CONTACT_KINDS)
+    _check_one_of("contact_surface", contact_surface, CONTACT_SURFACES)
+    if (contact_kind == "none") != (contact_surface == "none"):
+        raise ValueError(f"contact_kind {contact_kind!r} and contact_surface "
+                         f"{contact_surface!r} disagree on contact")
 
 Role = Literal["points", "ee_pose", "wrench", "tactile_left", "tactile_right"]
 
@@ -108,9 +131,9 @@ class EpisodeInfo:
     object_set: ObjectSet
     contact_kind: ContactKind
     contact_surface: ContactSurface
-    rig: Literal["sim", "real"]
+    rig: Rig
     seed: int
-    camera: Literal["static", "moving"] = "static"
+    camera: Camera = "static"
 
     def to_metadata(self) -> dict[str, str]:
         """The string-to-string mapping an MCAP Metadata record holds."""
@@ -127,11 +150,8 @@ class EpisodeInfo:
         return info
 
     def validate(self) -> None:
-        """Raise ``ValueError`` when a field is outside the contract's vocabulary."""
-        checks = (("object_set", OBJECT_SETS), ("contact_kind", CONTACT_KINDS),
-                  ("contact_surface", CONTACT_SURFACES))
-        for name, allowed in checks:
-            if getattr(self, name) not in allowed:
-                raise ValueError(f"{name} {getattr(self, name)!r} is not one of {allowed}")
-        if (self.contact_kind == "none") != (self.contact_surface == "none"):
-            raise ValueError("contact_kind and contact_surface disagree on contact")
+        """Raise ``ValueError`` when a field is outside the contract's vocabulary (see
+        :func:`check_labels`)."""
+        check_labels(self.object_set, self.contact_kind, self.contact_surface)
+        _check_one_of("rig", self.rig, RIGS)
+        _check_one_of("camera", self.camera, CAMERAS)

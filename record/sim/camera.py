@@ -42,10 +42,6 @@ class DepthCamera:
         self.rays = np.stack([(u - self.cx) / self.fx, (v - self.cy) / self.fx,
                               np.ones_like(u)], axis=-1)  # (H, W, 3), z = 1
 
-    def intrinsics(self) -> np.ndarray:
-        """The 3x3 pinhole matrix K."""
-        return np.array([[self.fx, 0, self.cx], [0, self.fx, self.cy], [0, 0, 1.0]])
-
     def depth(self, meshes: list[tuple[np.ndarray, np.ndarray]], rot: np.ndarray,
               pos: np.ndarray) -> np.ndarray:
         """Exact depth image (H, W) in metres of world ``meshes``; ``inf`` where nothing is hit.

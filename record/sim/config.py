@@ -111,6 +111,8 @@ class CameraConfig:
         _range("range", *self.range)
         _range("distance", *self.distance, minimum=0.05)
         _range("elevation_deg", *self.elevation_deg)
+        if self.elevation_deg[1] >= 90.0:  # straight down, look_at has no "right" axis
+            raise ValueError(f"elevation_deg must stay below 90, got {list(self.elevation_deg)}")
         if self.azimuth_deg[0] > self.azimuth_deg[1] or self.target_jitter < 0:
             raise ValueError("azimuth_deg must be increasing and target_jitter >= 0")
 

@@ -16,14 +16,18 @@ import numpy as np
 
 from record.sim.geometry import Body
 
-__all__ = ["Grasp", "Support", "classify_region", "sample_grasp", "sample_support",
-           "support_region"]
+__all__ = ["BuildError", "Grasp", "Support", "classify_region", "sample_grasp",
+           "sample_support", "support_region"]
 
 CONTACT_TOL = 3e-4
 """Surface samples within this distance (m) of the support plane are in contact."""
 
 POINT_SIZE = 0.004
 LINE_WIDTH = 0.005
+
+
+class BuildError(RuntimeError):
+    """No valid episode world could be drawn from this random stream."""
 
 
 @dataclass(frozen=True)
@@ -178,4 +182,4 @@ def sample_grasp(body: Body, rng: np.random.Generator, grip: tuple[float, float]
         pos = offset_g - rot @ centre  # the grasp centre lands on the pad contact centre
         return Grasp(rot, pos, float(chord[1] - chord[0]), pad_center,
                      float(rng.uniform(*grip)), float(rng.uniform(3.0, 6.0)))
-    raise RuntimeError(f"no feasible grasp found for {body.name}")
+    raise BuildError(f"no feasible grasp found for {body.name}")

@@ -68,6 +68,8 @@ def _prepare(out: Path, manifest: dict, overwrite: bool, reuse: bool) -> bool:
     """Refuse a folder we would clobber; clean our own leftovers; resume a matching run.
 
     Returns True when ``out`` already holds this very recording, complete, and ``reuse``."""
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"{out}: exists and is not a folder")
     existing = out / MANIFEST
     ours = [p for p in out.iterdir() if p.suffix == ".mcap" or p.name.endswith(ANNOTATION_SUFFIX)
             or p.name == MANIFEST or p.name.startswith(TMP_PREFIX)] if out.is_dir() else []
@@ -75,8 +77,6 @@ def _prepare(out: Path, manifest: dict, overwrite: bool, reuse: bool) -> bool:
         for p in ours:
             p.unlink()
         return False
-    if out.exists() and not out.is_dir():
-        raise ConfigError(f"{out}: exists and is not a folder")
     for p in ours:
         if p.name.startswith(TMP_PREFIX):
             p.unlink()  # a partial file from an interrupted run
@@ -87,8 +87,10 @@ def _prepare(out: Path, manifest: dict, overwrite: bool, reuse: bool) -> bool:
                           "record into it")
     try:
         old = json.loads(existing.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError):
+    except (OSError, json.JSONDecodeError, UnicodeDecodeError):
         raise ConfigError(f"{existing}: unreadable manifest; pass --overwrite") from None
+    if not isinstance(old, dict):
+        raise ConfigError(f"{existing}: manifest is not a JSON object; pass --overwrite")
     same = old.get("config") == manifest["config"] and old.get("seed") == manifest["seed"]
     if same and old.get("status") == "complete" and reuse:
         return True
@@ -123,9 +125,12 @@ def record_dataset(cfg: RigConfig, out: str | Path, seed: int, preset: str | Non
     (0 = one per core).
 
     ``progress(done, total, frames)`` is called after each episode. Raises
-    :class:`ConfigError` when ``out`` holds something this run must not overwrite; with
-    ``reuse``, a complete recording of the same config and seed is kept as it is.
+    :class:`ConfigError` for a negative ``seed`` or when ``out`` holds something this run must
+    not overwrite (with ``reuse``, a complete recording of the same config and seed is kept as
+    it is), and :class:`DataError` for an episode whose world cannot be built.
     """
+    if seed < 0:
+        raise ConfigError(f"rig seed must be >= 0, got {seed}")
     out = Path(out)
     manifest = {"format": MANIFEST_FORMAT, "status": "in_progress", "preset": preset,
                 "seed": seed, "config": to_dict(cfg), "provenance": provenance()}

@@ -17,17 +17,21 @@ from record.annotation import ContactAnnotation
 from record.contract import STREAMS, EpisodeInfo, stream
 from record.sim.camera import DepthCamera, look_at
 from record.sim.config import SCENARIOS, RigConfig
+from record.sim.contact import BuildError
 from record.sim.objects import GRASPED, Gripper
 from record.sim.physics import marker_field, object_wrench, pad_loads, sensor_wrench
 from record.sim.scene import TABLE, Scenario, build_scenario
 from record.writer import image_32fc2, pointcloud2, pose_stamped, wrench_stamped
+from store.errors import DataError
 
-__all__ = ["CameraPath", "Episode", "EpisodeSpec", "Message", "SensorModel", "plan_episodes",
-           "simulate_episode"]
+__all__ = ["BUILD_ATTEMPTS", "CameraPath", "Episode", "EpisodeSpec", "Message", "SensorModel",
+           "plan_episodes", "simulate_episode"]
 
 EPOCH_NS = 1_767_225_600 * 1_000_000_000  # 2026-01-01T00:00:00Z: recordings start here
 BASE_ORIGIN = np.array([-0.45, 0.0, 0.0])
 """Robot base in the world (table) frame; the base frame is the world frame shifted."""
+BUILD_ATTEMPTS = 8
+"""Random streams an episode's world is drawn from before its construction counts as failed."""
 
 
 @dataclass(frozen=True)
@@ -183,14 +187,33 @@ class SensorModel:
         return image_32fc2(stamp, frame, field)
 
 
+def _build(spec: EpisodeSpec, cfg: RigConfig,
+           duration: float) -> tuple[Scenario, np.random.Generator]:
+    """The episode's world and the generator that goes on to drive its sensors.
+
+    Attempt 0 draws from ``spec.seed`` itself; when no valid world comes of it, attempt k draws
+    from ``SeedSequence([spec.seed, k])``, so a failed draw is retried the same way every run.
+    Raises :class:`DataError` naming the episode and its seed when all
+    :data:`BUILD_ATTEMPTS` fail.
+    """
+    for attempt in range(BUILD_ATTEMPTS):
+        rng = np.random.default_rng(
+            spec.seed if attempt == 0 else np.random.SeedSequence([spec.seed, attempt]))
+        try:
+            return build_scenario(spec.scenario, spec.object, spec.object_set, cfg.physics,
+                                  duration, rng), rng
+        except BuildError as exc:
+            last = exc
+    raise DataError(f"episode {spec.episode_id} (seed {spec.seed}): no valid world in "
+                    f"{BUILD_ATTEMPTS} attempts ({last})")
+
+
 def simulate_episode(spec: EpisodeSpec, cfg: RigConfig) -> Episode:
     """Simulate one episode: every stream's messages and the annotation sidecar content."""
-    rng = np.random.default_rng(spec.seed)
     timing = cfg.timing
     period = 1.0 / timing.rate_hz
     duration = spec.frames * period
-    scen = build_scenario(spec.scenario, spec.object, spec.object_set, cfg.physics, duration,
-                          rng)
+    scen, rng = _build(spec, cfg, duration)
     camera = CameraPath(scen, cfg, spec.moving_camera, rng)
     sensors = SensorModel(scen, cfg, camera, rng)
     start = EPOCH_NS + spec.index * 60_000_000_000 + int(rng.integers(0, 10**9))

@@ -16,6 +16,7 @@ from scipy.spatial.transform import Rotation
 
 from record.sim.config import PhysicsConfig
 from record.sim.contact import (
+    BuildError,
     Grasp,
     Support,
     classify_region,
@@ -279,7 +280,7 @@ def build_scenario(scenario: str, object_name: str, object_set: str, physics: Ph
     """Draw one episode's world for ``scenario`` with the grasped object ``object_name``.
 
     ``duration`` (s) is the span over which the motion must stay collision-free and keep the
-    same contact feature.
+    same contact feature. Raises :class:`BuildError` when ``tries`` draws give no valid world.
     """
     times = np.linspace(0.0, duration, max(int(duration * 3), 2) + 1)
     for _ in range(tries):
@@ -287,7 +288,7 @@ def build_scenario(scenario: str, object_name: str, object_set: str, physics: Ph
             return _draw(scenario, object_name, object_set, physics, times, rng)
         except _RejectedError:
             continue
-    raise RuntimeError(f"could not build a {scenario!r} episode with {object_name!r}")
+    raise BuildError(f"could not build a {scenario!r} episode with {object_name!r}")
 
 
 def _env_names(object_set: str, role: str) -> list[str]:

@@ -1,0 +1,165 @@
+"""Recording faults: bad sidecars and metadata, bad folders, seeds and camera ranges, and
+episode worlds that cannot be built. Each is one error naming the file or the episode."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from record import load_rig_config
+from record.annotation import ContactAnnotation, read_annotation, write_annotation
+from record.contract import EpisodeInfo
+from record.sim import rig
+from record.sim.contact import BuildError
+from record.sim.dataset import MANIFEST, record_dataset
+from record.sim.rig import BUILD_ATTEMPTS, plan_episodes, simulate_episode
+from store.errors import ConfigError, DataError
+from tests.conftest import TINY_SEED
+
+REAL_BUILD = rig.build_scenario
+
+
+def _sidecar(folder: Path, changes: dict, points: np.ndarray | None = None) -> Path:
+    """A sidecar written by ``write_annotation``, then with ``changes`` to its JSON fields."""
+    path = folder / "x.contacts.json"
+    write_annotation(path, ContactAnnotation(
+        "x", "block", "seen", "point", "table",
+        points=np.array([[0.0, 0.0, 0.5]]) if points is None else points))
+    path.write_text(json.dumps(json.loads(path.read_text()) | changes))
+    return path
+
+
+def _one_line_data_error(path: Path, problem: str) -> None:
+    with pytest.raises(DataError) as exc:
+        read_annotation(path)
+    message = str(exc.value)
+    assert message.startswith(f"{path}: ") and "\n" not in message
+    assert problem in message, message
+
+
+@pytest.mark.parametrize(("changes", "problem"), [
+    ({"points": [0.0, 0.0, 0.5]}, "shape (3,)"),
+    ({"points": [[0.0, 0.5], [0.1, 0.2]]}, "shape (2, 2)"),
+    ({"points": [[[0.0, 0.0, 0.5]]]}, "shape (1, 1, 3)"),
+    ({"mode": "per_frame", "frames": [{"stamp_ns": 1, "points": [0.0, 0.0, 0.5]}]},
+     "shape (3,)"),
+    ({"contact_kind": "none"}, "disagree on contact"),
+    ({"contact_surface": "none"}, "disagree on contact"),
+    ({"object_set": "novel"}, "object_set 'novel' is not one of"),
+])
+def test_bad_sidecar_content_is_one_error_naming_the_file(tmp_path: Path, changes: dict,
+                                                          problem: str):
+    _one_line_data_error(_sidecar(tmp_path, changes), problem)
+
+
+@pytest.mark.parametrize("text", ["[1, 2, 3]", '"points"', "3", "null"])
+def test_sidecar_that_is_not_a_json_object(tmp_path: Path, text: str):
+    path = tmp_path / "x.contacts.json"
+    path.write_text(text)
+    _one_line_data_error(path, "not a JSON object")
+
+
+def test_unreadable_sidecar_is_one_error(tmp_path: Path):
+    path = tmp_path / "x.contacts.json"
+    path.mkdir()  # reading a folder fails with an OSError other than "not found"
+    _one_line_data_error(path, "cannot read the annotation")
+
+
+def test_no_contact_sidecar_round_trips(tmp_path: Path):
+    path = _sidecar(tmp_path, {"contact_kind": "none", "contact_surface": "none"},
+                    np.zeros((0, 3)))
+    assert json.loads(path.read_text())["points"] == []
+    ann = read_annotation(path)
+    assert ann.points is not None and ann.points.shape == (0, 3) and ann.contact_kind == "none"
+
+
+@pytest.mark.parametrize(("field", "value"), [
+    ("rig", "lab"), ("camera", "orbiting"), ("contact_kind", "edge"), ("contact_surface", "none"),
+])
+def test_episode_metadata_outside_the_contract_is_refused(field: str, value: str):
+    good = EpisodeInfo("e", "block", "seen", "point", "table", "real", 3, "moving")
+    assert EpisodeInfo.from_metadata(good.to_metadata()) == good
+    with pytest.raises(ValueError, match=f"{field} '{value}'"):
+        EpisodeInfo.from_metadata(good.to_metadata() | {field: value})
+
+
+@pytest.mark.parametrize("overwrite", [False, True])
+def test_a_file_in_place_of_the_folder_is_refused(tmp_path: Path, overwrite: bool):
+    out = tmp_path / "rec"
+    out.write_text("mine")
+    with pytest.raises(ConfigError, match="exists and is not a folder"):
+        record_dataset(load_rig_config("tiny"), out, seed=0, overwrite=overwrite)
+    assert out.read_text() == "mine"
+
+
+@pytest.mark.parametrize("text", ["[]", '"done"'])
+def test_a_manifest_that_is_not_a_json_object_is_refused(tmp_path: Path, text: str):
+    out = tmp_path / "rec"
+    out.mkdir()
+    (out / MANIFEST).write_text(text)
+    with pytest.raises(ConfigError, match=f"{MANIFEST}: manifest is not a JSON object"):
+        record_dataset(load_rig_config("tiny"), out, seed=0)
+    assert [p.name for p in out.iterdir()] == [MANIFEST]
+
+
+def test_a_negative_rig_seed_is_refused(tmp_path: Path):
+    with pytest.raises(ConfigError, match="seed must be >= 0, got -1"):
+        record_dataset(load_rig_config("tiny"), tmp_path / "rec", seed=-1)
+    assert not (tmp_path / "rec").exists()
+
+
+def test_camera_elevation_must_stay_below_vertical():
+    assert load_rig_config("tiny", overrides={"camera": {"elevation_deg": [30, 89.5]}})
+    with pytest.raises(ConfigError, match="elevation_deg must stay below 90"):
+        load_rig_config("tiny", overrides={"camera": {"elevation_deg": [30, 90]}})
+
+
+def _failing(monkeypatch: pytest.MonkeyPatch, fails: int) -> list[dict]:
+    """Make the next ``fails`` world draws fail; returns the generator state of every draw."""
+    states: list[dict] = []
+
+    def build(*args):
+        states.append(args[-1].bit_generator.state)
+        if len(states) <= fails:
+            raise BuildError("no feasible grasp found for block")
+        return REAL_BUILD(*args)
+
+    monkeypatch.setattr(rig, "build_scenario", build)
+    return states
+
+
+def _messages(episode: rig.Episode) -> list[tuple]:
+    return [(m.role, m.log_ns, repr(m.content)) for m in episode.messages]
+
+
+def test_a_world_that_cannot_be_built_is_drawn_again_from_derived_seeds(monkeypatch):
+    cfg = load_rig_config("tiny")
+    spec = plan_episodes(cfg, seed=3)[0]
+    first_try = simulate_episode(spec, cfg)
+    states = _failing(monkeypatch, 2)
+    retried = simulate_episode(spec, cfg)
+    seeds = [spec.seed, *(np.random.SeedSequence([spec.seed, k]) for k in (1, 2))]
+    assert states == [np.random.default_rng(s).bit_generator.state for s in seeds]
+    assert retried.info.seed == spec.seed and _messages(retried) != _messages(first_try)
+    _failing(monkeypatch, 2)
+    assert _messages(simulate_episode(spec, cfg)) == _messages(retried)  # reproducible
+    _failing(monkeypatch, 0)
+    assert _messages(simulate_episode(spec, cfg)) == _messages(first_try)  # attempt 0 as before
+
+
+def test_an_episode_no_draw_can_build_stops_recording_naming_it(monkeypatch, tmp_path: Path):
+    cfg = load_rig_config("tiny")
+    spec = plan_episodes(cfg, seed=TINY_SEED)[0]
+    states = _failing(monkeypatch, BUILD_ATTEMPTS)
+    out = tmp_path / "rec"
+    with pytest.raises(DataError) as exc:
+        record_dataset(cfg, out, seed=TINY_SEED, workers=1)
+    message = str(exc.value)
+    assert message.startswith(f"episode {spec.episode_id} (seed {spec.seed}): ")
+    assert "\n" not in message and f"{BUILD_ATTEMPTS} attempts" in message
+    assert len({repr(s) for s in states}) == BUILD_ATTEMPTS  # a new stream every attempt
+    assert not list(out.glob("*.mcap"))
+    assert json.loads((out / MANIFEST).read_text())["status"] == "in_progress"

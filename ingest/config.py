@@ -54,16 +54,34 @@ class TopicConfig:
 
 @dataclass(frozen=True)
 class SyncConfig:
-    """Synchronisation to the point-cloud stamps: nominal rate (Hz), tolerance (ms)."""
+    """Synchronisation to the point-cloud stamps: nominal rate (Hz), tolerance (ms).
+
+    ``tolerance_ms`` None means half the period, ``500 / rate_hz``; it stays None in the config
+    (so that a later layer changing ``rate_hz`` moves it too) and :attr:`tolerance` resolves it.
+    """
 
     rate_hz: float = NOMINAL_RATE_HZ
-    tolerance_ms: float = 500.0 / NOMINAL_RATE_HZ  # half a period
+    tolerance_ms: float | None = None  # None: half the period
 
     def __post_init__(self) -> None:
         if self.rate_hz <= 0:
             raise ValueError("sync.rate_hz must be positive")
-        if not 0 < self.tolerance_ms <= 1000.0 / self.rate_hz:
+        if not 0 < self.tolerance <= 1000.0 / self.rate_hz:
             raise ValueError("sync.tolerance_ms must lie in (0, one period]")
+
+    @property
+    def tolerance(self) -> float:
+        """The tolerance in ms: ``tolerance_ms``, or half the period when that is None."""
+        return 500.0 / self.rate_hz if self.tolerance_ms is None else self.tolerance_ms
+
+    @property
+    def tolerance_ns(self) -> int:
+        """:attr:`tolerance` in nanoseconds."""
+        return round(self.tolerance * 1e6)
+
+    def resolved(self) -> dict[str, float]:
+        """``rate_hz`` and the resolved ``tolerance_ms``, as stored in ``dataset.json``."""
+        return {"rate_hz": self.rate_hz, "tolerance_ms": self.tolerance}
 
 
 @dataclass(frozen=True)
@@ -89,9 +107,9 @@ class CropConfig:
 class SamplingConfig:
     """Farthest-point sampling to ``points`` points with fpsample's bucket FPS.
 
-    ``height`` is the KD-tree height of ``bucket_fps_kdline_sampling``; ``seed`` seeds the start
-    point (and the resampling of sparse frames); frames with fewer than ``min_points`` points in
-    the crop are dropped.
+    ``height`` is the KD-tree height of ``bucket_fps_kdline_sampling``; ``seed`` (>= 0) seeds the
+    start point (and the resampling of sparse frames); frames with fewer than ``min_points``
+    points in the crop are dropped.
     """
 
     points: int = NUM_POINTS
@@ -103,7 +121,10 @@ class SamplingConfig:
         if self.points < 1 or not 1 <= self.min_points <= self.points:
             raise ValueError("sampling needs 1 <= min_points <= points")
         if not 1 <= self.height <= 16 or 2**self.height > self.points:
-            raise ValueError("sampling.height must satisfy 1 <= height and 2**height <= points")
+            raise ValueError("sampling.height must satisfy 1 <= height <= 16 and "
+                             "2**height <= points")
+        if self.seed < 0:
+            raise ValueError(f"sampling.seed must be >= 0, got {self.seed}")
 
 
 @dataclass(frozen=True)
@@ -146,9 +167,13 @@ class IngestConfig:
         if self.chunk_episodes < 1:
             raise ValueError("chunk_episodes must be >= 1")
 
+    def resolved(self) -> dict[str, Any]:
+        """The whole config as a plain mapping, the sync tolerance resolved."""
+        return to_dict(self) | {"sync": self.sync.resolved()}
+
     def content(self) -> dict[str, Any]:
         """The part of the config that decides stored frame content (must match the store's)."""
-        full = to_dict(self)
+        full = self.resolved()
         return {k: full[k] for k in ("topics", "required", "flip_wrench", "sync", "crop",
                                      "sampling")}
 

@@ -62,14 +62,13 @@ def process_recording(path: str, kind: str, cfg: IngestConfig) -> EpisodeResult:
     episode_id = info.episode_id if info else Path(path).name.removesuffix(".mcap")
     frames, quality = _cloud_frames(rec, episode_id, cfg)
     grid = _tactile_grid(rec)
-    tol = round(cfg.sync.tolerance_ms * 1e6)
     nan = 0
     for column in SKEW_STREAMS:
         stamps, values, bad = _samples(rec, COLUMN_ROLE[column], grid, cfg)
         nan += bad
         order, late = stamp_order(stamps)
         quality["out_of_order"] += late
-        idx, skew, ok = nearest(frames.time_ns, stamps[order], tol)
+        idx, skew, ok = nearest(frames.time_ns, stamps[order], cfg.sync.tolerance_ns)
         frames.streams[column] = (values[order][idx] if len(order) else
                                   np.zeros((len(frames), *values.shape[1:]), np.float32))
         frames.present[column] = ok

@@ -33,7 +33,7 @@ from ingest.annotate import join_annotation, labels
 from ingest.config import IngestConfig
 from ingest.episode import EpisodeResult, process_recording
 from ingest.report import Failure, IngestReport
-from ingest.sources import Source, discover, hash_files
+from ingest.sources import Source, discover, hash_files, unreadable
 from record.annotation import ContactAnnotation, read_annotation, sidecar_path
 from record.contract import TACTILE_GRID
 from store.config import to_dict
@@ -67,9 +67,11 @@ def ingest(inputs: list[Path], store: Path, config: IngestConfig, seed: int = 0,
     ``workers`` processes decode in parallel (0: one per core, 1: in this process).
     Returns the report; ``report.failed`` lists file-level faults. Raises
     :class:`ConfigError` for unusable arguments (a missing input, a folder that is not a
-    store, a config whose content part differs from the store's).
+    store, a config whose content part differs from the store's, a negative seed).
     """
     start = time.perf_counter()
+    if seed < 0:
+        raise ConfigError(f"split seed must be >= 0, got {seed}")
     store = Path(store)
     _check_store_folder(store)
     found = discover([Path(p) for p in inputs])
@@ -86,6 +88,7 @@ def ingest(inputs: list[Path], store: Path, config: IngestConfig, seed: int = 0,
             run.add(source, result, sidecars)
             if progress:
                 progress(run.done, len(todo), run.report.frames_added)
+        run.flush(sidecars)
         run.check_orphans(sidecars, found.sources)
         run.finish()
     run.report.seconds = time.perf_counter() - start
@@ -131,10 +134,13 @@ def _process(todo: list[Source], cfg: IngestConfig,
 
 
 def _attempt(path: str, kind: str, cfg: IngestConfig) -> EpisodeResult | DataError:
+    """The processed recording, or its file-level fault (an unreadable file included)."""
     try:
         return process_recording(path, kind, cfg)
     except DataError as exc:
         return exc
+    except OSError as exc:
+        return unreadable(path, exc)
 
 
 def _episode_row(result: EpisodeResult, frames: EpisodeFrames, unannotated: int,
@@ -168,15 +174,16 @@ class _Run:
                                    recordings)
         self.old = previous.episodes if previous is not None else None
         self.grid: tuple[int, int] | None = None  # the store's tactile (H, W), once known
+        self.waiting: list[tuple[Source, EpisodeResult]] = []  # no tactile data, no grid yet
         if previous is not None:
             _, h, w, _ = previous.shapes["tactile"]
             self.grid = (h, w)
         self.rows: list[dict[str, Any]] = []
         self.sources: dict[str, dict[str, str]] = {}  # episode id -> dataset.json sources entry
+        self.claims: dict[str, Path] = {}  # episode id -> the input that gives it in this run
         self.hashes: dict[Path, str] = {}
         self.writer: VersionWriter | None = None
         self.done = 0
-        self.tolerance_ns = round(cfg.sync.tolerance_ms * 1e6)
 
     # -- inputs -------------------------------------------------------------------------------
 
@@ -184,6 +191,9 @@ class _Run:
         """Every readable sidecar by episode id; unreadable or duplicate ones are failures."""
         out: dict[str, _Sidecar] = {}
         for path, sha in zip(paths, hash_files([[p] for p in paths], 4), strict=True):
+            if isinstance(sha, DataError):
+                self._fail(path, str(sha))
+                continue
             try:
                 ann = read_annotation(path)
             except DataError as exc:
@@ -197,25 +207,43 @@ class _Run:
         return out
 
     def plan(self, sources: list[Source], sidecars: dict[str, _Sidecar]) -> list[Source]:
-        """The recordings to process: all but those the store holds unchanged."""
-        self.hashes = dict(zip((s.path for s in sources),
-                               hash_files([s.files() for s in sources], 4), strict=True))
+        """The recordings to process: all readable ones but those the store holds unchanged
+        (each of which claims its episode id for this run)."""
+        readable = self._hash(sources)
         if self.old is None:
-            return list(sources)
+            return readable
         by_hash = {r["source_sha256"]: r for r in self.old.iter_rows(named=True)}
         todo = []
-        for s in sources:
+        for s in readable:
             row = by_hash.get(self.hashes[s.path])
             side = sidecars.get(row["episode_id"]) if row else None
-            if row and (side is None or side.sha256 == row["annotation_sha256"]):
-                self.report.unchanged.append(row["episode_id"])
-            else:
+            if not row or (side is not None and side.sha256 != row["annotation_sha256"]):
                 todo.append(s)
+            elif row["episode_id"] in self.claims:  # a second copy of a stored recording
+                self._fail(s.path, self._claimed(row["episode_id"], s.path))
+            else:
+                self.claims[row["episode_id"]] = s.path
+                self.report.unchanged.append(row["episode_id"])
         return todo
+
+    def _hash(self, sources: list[Source]) -> list[Source]:
+        """Hash every recording into ``hashes``; the unreadable ones fail."""
+        readable = []
+        for s, sha in zip(sources, hash_files([s.files() for s in sources], 4), strict=True):
+            if isinstance(sha, DataError):
+                self._fail(s.path, str(sha))
+            else:
+                self.hashes[s.path] = sha
+                readable.append(s)
+        return readable
+
+    def _claimed(self, episode_id: str, path: Path) -> str:
+        return (f"{path}: episode id {episode_id!r} already comes from "
+                f"{self.claims[episode_id]}")
 
     def check_orphans(self, sidecars: dict[str, _Sidecar], sources: list[Source]) -> None:
         """A sidecar no recording claims is a failure (unless it is beside a failed one)."""
-        claimed = {r["episode_id"] for r in self.rows} | set(self.report.unchanged)
+        claimed = set(self.claims)
         failed = {f.path for f in self.report.failed}
         beside_failed = {str(sidecar_path(s.path).resolve()) for s in sources
                          if str(s.path) in failed}
@@ -231,8 +259,31 @@ class _Run:
 
     def add(self, source: Source, result: EpisodeResult | DataError,
             sidecars: dict[str, _Sidecar]) -> None:
-        """Join, check and write one processed recording (or record its failure)."""
+        """Join, check and write one processed recording (or record its failure).
+
+        A new store's tactile grid is that of the first recording with tactile data; those
+        without any wait for it (see :meth:`flush`).
+        """
         self.done += 1
+        if self.grid is None and isinstance(result, EpisodeResult):
+            if result.tactile_grid is None:
+                self.waiting.append((source, result))
+                return
+            self.grid = result.tactile_grid
+            self.flush(sidecars)
+        self._write(source, result, sidecars)
+
+    def flush(self, sidecars: dict[str, _Sidecar]) -> None:
+        """Write the recordings waiting for the tactile grid (the contract's grid when no
+        recording had tactile data)."""
+        if self.waiting and self.grid is None:
+            self.grid = TACTILE_GRID
+        waiting, self.waiting = self.waiting, []
+        for source, result in waiting:
+            self._write(source, result, sidecars)
+
+    def _write(self, source: Source, result: EpisodeResult | DataError,
+               sidecars: dict[str, _Sidecar]) -> None:
         try:
             if isinstance(result, DataError):
                 raise result
@@ -243,16 +294,15 @@ class _Run:
     def _add(self, source: Source, result: EpisodeResult,
              sidecars: dict[str, _Sidecar]) -> None:
         eid = result.episode_id
-        if eid in self.sources:
-            raise DataError(f"{source.path}: episode id {eid!r} already comes from "
-                            f"{self.sources[eid]['file']}")
+        if eid in self.claims:
+            raise DataError(self._claimed(eid, source.path))
         side = sidecars.get(eid)
         if side is None:
             raise DataError(f"{source.path}: no annotation for episode {eid!r} (expected a "
                             f"sidecar such as {sidecar_path(source.path).name})")
         self._check_grid(source, result)
         frames, unannotated = join_annotation(result, side.annotation, str(side.path),
-                                              self.tolerance_ns)
+                                              self.cfg.sync.tolerance_ns)
         writer = self._writer()
         chunk, row_group = writer.add_episode(frames.to_arrow(writer.schema))
         self.rows.append(_episode_row(result, frames, unannotated, side) | {
@@ -261,11 +311,11 @@ class _Run:
         self.sources[eid] = {"file": str(source.path), "sha256": self.hashes[source.path],
                              "episode_id": eid, "annotation": str(side.path),
                              "annotation_sha256": side.sha256}
+        self.claims[eid] = source.path
         self.report.frames_added += len(frames)
 
     def _check_grid(self, source: Source, result: EpisodeResult) -> None:
-        if self.grid is None:
-            self.grid = result.tactile_grid or TACTILE_GRID
+        assert self.grid is not None
         if result.tactile_grid is None:  # no tactile message at all: columns stay null
             for c in ("tactile_left", "tactile_right"):
                 result.frames.streams[c] = np.zeros((len(result.frames), *self.grid, 2),
@@ -385,12 +435,12 @@ class _Run:
                              "function": "bucket_fps_kdline_sampling",
                              **to_dict(cfg.sampling)},
             "synchronisation": {"reference": "points", "stamp": "header (log time if zero)",
-                                **to_dict(cfg.sync)},
+                                **cfg.sync.resolved()},
             "split": {"seed": self.seed, "train_fraction": cfg.split.train_fraction,
                       "seeds": sorted(set(episodes["split_seed"].to_list()))},
             "counts": {"episodes": len(episodes), "frames": int(episodes["frames"].sum())},
             "sources": [sources[e] for e in sorted(sources)],
             "tool_version": tool_version(), "provenance": provenance(),
             "normalization": train_normalization(writer.tmp, episodes, shapes),
-            "ingest": {"config": to_dict(cfg), "content": cfg.content()},
+            "ingest": {"config": cfg.resolved(), "content": cfg.content()},
         }

@@ -17,9 +17,9 @@ from typing import Literal
 from record.annotation import sidecar_path
 from record.contract import ANNOTATION_SUFFIX
 from store.atomic import TMP_PREFIX
-from store.errors import ConfigError
+from store.errors import ConfigError, DataError
 
-__all__ = ["Inputs", "Source", "discover", "hash_files"]
+__all__ = ["Inputs", "Source", "discover", "hash_files", "unreadable"]
 
 ROSBAG2_METADATA = "metadata.yaml"
 
@@ -122,8 +122,20 @@ def _file_sha256(path: Path) -> str:
     return digest.hexdigest()
 
 
-def hash_files(groups: list[list[Path]], threads: int) -> list[str]:
+def unreadable(path: str | Path, exc: OSError) -> DataError:
+    """The file-level fault of an input that cannot be read, naming the file."""
+    return DataError(f"{exc.filename or path}: cannot read ({exc.strerror or exc})")
+
+
+def _sha256_or_fault(paths: list[Path]) -> str | DataError:
+    try:
+        return _sha256(paths)
+    except OSError as exc:
+        return unreadable(paths[0], exc)  # an error implies a file was read
+
+
+def hash_files(groups: list[list[Path]], threads: int) -> list[str | DataError]:
     """SHA-256 of each group of files (one file: its plain digest), in threads (hashlib
-    releases the GIL)."""
+    releases the GIL); a group with an unreadable file gives its fault instead."""
     with cf.ThreadPoolExecutor(max(threads, 1)) as pool:
-        return list(pool.map(_sha256, groups))
+        return list(pool.map(_sha256_or_fault, groups))

@@ -9,12 +9,11 @@ from __future__ import annotations
 
 import contextlib
 import os
-import shutil
 import uuid
 from collections.abc import Iterator
 from pathlib import Path
 
-__all__ = ["TMP_PREFIX", "atomic_dir", "atomic_file", "temp_sibling", "write_text_atomic"]
+__all__ = ["TMP_PREFIX", "atomic_file", "temp_sibling", "write_text_atomic"]
 
 TMP_PREFIX = ".tmp-"
 """Temporary outputs are hidden (this prefix) and end in ``.part``: no glob for the final
@@ -38,23 +37,6 @@ def atomic_file(final: str | Path) -> Iterator[Path]:
         tmp.replace(final)
     finally:
         tmp.unlink(missing_ok=True)
-
-
-@contextlib.contextmanager
-def atomic_dir(final: str | Path) -> Iterator[Path]:
-    """Yield a temporary folder beside ``final``; on success rename it to ``final``.
-
-    ``final`` must not exist yet (folders cannot be replaced atomically).
-    """
-    final = Path(final)
-    tmp = temp_sibling(final)
-    tmp.mkdir(parents=True)
-    try:
-        yield tmp
-        tmp.rename(final)
-    finally:
-        if tmp.exists():
-            shutil.rmtree(tmp)
 
 
 def write_text_atomic(final: str | Path, text: str) -> None:

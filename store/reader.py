@@ -24,7 +24,11 @@ from store.schema import FORMAT, MODALITIES, SKEW_STREAMS, SUBSETS
 from store.tables import frames_schema
 from store.writer import CURRENT
 
-__all__ = ["FrameArrays", "Store", "frame_arrays_from_table", "open_store"]
+__all__ = ["FrameArrays", "Store", "frame_arrays_from_table", "open_store", "read_row_groups"]
+
+META_KEYS = ("format", "version", "modalities", "normalization", "sources", "ingest")
+"""Top-level keys of ``dataset.json`` that readers of a version rely on."""
+
 
 @dataclass
 class FrameArrays:
@@ -85,16 +89,13 @@ class Store:
             self.episodes: pl.DataFrame = pl.read_parquet(path / "episodes.parquet")
         except (OSError, ValueError, pl.exceptions.PolarsError) as exc:
             raise DataError(f"{path}: not a readable store version ({exc})") from None
-        if self.meta.get("format") != FORMAT:
-            raise DataError(f"{path}: dataset.json format is {self.meta.get('format')!r}, "
-                            f"expected {FORMAT!r}")
-        self.version: int = int(self.meta["version"])
+        self.version: int = _check_meta(path / "dataset.json", self.meta)
 
     @property
     def shapes(self) -> dict[str, tuple[int, ...]]:
         """Per-frame shape of each modality: points (M, 3), rotation (4,), wrench (6,),
         tactile (2, H, W, 2)."""
-        return {m.name: tuple(self.meta["modalities"][m.name]["shape"]) for m in MODALITIES}
+        return _shapes(self.meta)
 
     @property
     def normalization(self) -> dict[str, dict[str, list[float]]]:
@@ -129,8 +130,7 @@ class Store:
         rows = self.select_episodes(split, object_set, subset, episodes)
         tables = []
         for (chunk,), part in rows.group_by("chunk", maintain_order=True):
-            groups = part["row_group"].to_list()
-            tables.append(pq.ParquetFile(self.path / str(chunk)).read_row_groups(groups))
+            tables.append(read_row_groups(self.path / str(chunk), part["row_group"].to_list()))
         if tables:
             table = pa.concat_tables(tables)
         else:
@@ -140,6 +140,39 @@ class Store:
 
     def __repr__(self) -> str:
         return f"Store({str(self.path)!r}, version={self.version}, episodes={len(self.episodes)})"
+
+
+def _shapes(meta: dict[str, Any]) -> dict[str, tuple[int, ...]]:
+    return {m.name: tuple(int(n) for n in meta["modalities"][m.name]["shape"])
+            for m in MODALITIES}
+
+
+def _check_meta(path: Path, meta: Any) -> int:
+    """The version number of a ``dataset.json`` document; :class:`DataError` naming ``path``
+    when it is not an object of this format with the keys and modality shapes readers use."""
+    if not isinstance(meta, dict):
+        raise DataError(f"{path}: not a JSON object")
+    if meta.get("format") != FORMAT:
+        raise DataError(f"{path}: format is {meta.get('format')!r}, expected {FORMAT!r}")
+    missing = [k for k in META_KEYS if k not in meta]
+    if missing:
+        raise DataError(f"{path}: lacks the key {missing[0]!r}")
+    try:
+        _shapes(meta)
+        return int(meta["version"])
+    except (KeyError, TypeError, ValueError) as exc:
+        raise DataError(f"{path}: bad 'version' or modality shapes ({type(exc).__name__}: "
+                        f"{exc})") from None
+
+
+def read_row_groups(path: Path, groups: list[int]) -> pa.Table:
+    """Row groups ``groups`` of the frames file ``path``; a missing or damaged file is a
+    :class:`DataError` naming it."""
+    try:
+        return pq.ParquetFile(path).read_row_groups(groups)
+    except (OSError, pa.ArrowException) as exc:
+        raise DataError(f"{path}: unreadable frames file ({type(exc).__name__}: {exc})"
+                        ) from None
 
 
 def open_store(path: str | Path) -> Store:

@@ -13,9 +13,8 @@ from typing import Any
 
 import numpy as np
 import polars as pl
-import pyarrow.parquet as pq
 
-from store.reader import frame_arrays_from_table
+from store.reader import frame_arrays_from_table, read_row_groups
 from store.schema import MODALITIES
 
 __all__ = ["MIN_STD", "Moments", "train_normalization"]
@@ -71,7 +70,7 @@ def train_normalization(folder: Path, episodes: pl.DataFrame,
                "wrench": Moments.empty(shapes["wrench"][0]), "tactile": Moments.empty(2)}
     train = episodes.filter(pl.col("split") == "train")
     for (chunk,), part in train.group_by("chunk", maintain_order=True):
-        table = pq.ParquetFile(folder / str(chunk)).read_row_groups(part["row_group"].to_list())
+        table = read_row_groups(folder / str(chunk), part["row_group"].to_list())
         f = frame_arrays_from_table(table, shapes)
         moments["points"].add(f.points.reshape(-1, 3))  # (F * M, 3)
         moments["rotation"].add(f.rotation[f.present["rotation"]])

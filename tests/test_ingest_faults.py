@@ -19,9 +19,12 @@ from mcap.reader import make_reader
 from mcap.writer import Writer
 
 from ingest import ingest, load_ingest_config
+from ingest.pipeline import _attempt
+from ingest.sources import hash_files
 from record.annotation import read_annotation, sidecar_path, write_annotation
+from record.writer import image_32fc2
 from store import open_store
-from store.errors import DataError
+from store.errors import ConfigError, DataError
 from store.writer import write_lock
 
 GOOD = "seen-00001"
@@ -327,3 +330,63 @@ def test_failed_report_lists_and_temporaries_are_skipped(tiny_recording: Path, t
     meta = json.loads((tmp_path / "store" / "current" / "dataset.json").read_text())
     assert [s["episode_id"] for s in meta["sources"]] == [GOOD]
     assert (tmp_path / "store" / "current").is_symlink()
+
+
+def test_a_new_recording_cannot_take_the_id_of_an_unchanged_one(tiny_recording: Path,
+                                                                synthetic_episode,
+                                                                tmp_path: Path):
+    data = _data(tiny_recording, tmp_path)
+    root = tmp_path / "store"
+    assert ingest([data], root, load_ingest_config(), workers=1).added == [GOOD]
+    new = tmp_path / "a-new"  # sorts before data/: the check does not rest on path order
+    new.mkdir()
+    bad = synthetic_episode(new, GOOD, annotation=False)  # another recording, the same id
+    report = ingest([data, bad], root, load_ingest_config(), workers=1)
+    assert report.unchanged == [GOOD] and not report.replaced and not report.changed
+    assert [f.path for f in report.failed] == [str(bad.resolve())]
+    assert report.failed[0].message == (f"{bad.resolve()}: episode id {GOOD!r} already comes "
+                                        f"from {(data / f'{GOOD}.mcap').resolve()}")
+    s = open_store(root)
+    assert s.version == 1 and s.meta["sources"][0]["file"] == str((data / f"{GOOD}.mcap")
+                                                                  .resolve())
+
+
+def test_the_tactile_grid_comes_from_the_first_recording_with_tactile(synthetic_episode,
+                                                                       tmp_path: Path):
+    def no_tactile(role, k, msg):
+        return None if role.startswith("tactile") else msg
+
+    def wide(role, k, msg):
+        if role.startswith("tactile"):
+            return image_32fc2(_stamp_of(msg), msg["header"]["frame_id"], np.ones((8, 9, 2)))
+        return msg
+
+    synthetic_episode(tmp_path, "a-bare", mutate=no_tactile)
+    synthetic_episode(tmp_path, "b-wide", mutate=wide)
+    report = ingest([tmp_path], tmp_path / "store", load_ingest_config(
+        overrides={"required": ["points", "ee_pose", "wrench"]}), workers=1)
+    assert report.ok, report.failed
+    s = open_store(report.store)
+    assert s.shapes["tactile"] == (2, 8, 9, 2)
+    assert s.episodes["episode_id"].to_list() == ["a-bare", "b-wide"]  # still in path order
+    bare, wide_frames = s.frames(episodes=["a-bare"]), s.frames(episodes=["b-wide"])
+    assert not bare.present["tactile"].any() and not bare.tactile.any()
+    assert wide_frames.present["tactile"].all() and (wide_frames.tactile == 1).all()
+
+
+def test_a_negative_split_seed_is_refused(synthetic_episode, tmp_path: Path):
+    path = synthetic_episode(tmp_path, GOOD)
+    with pytest.raises(ConfigError, match="seed must be >= 0, got -2"):
+        ingest([path], tmp_path / "store", load_ingest_config(), seed=-2, workers=1)
+    assert not (tmp_path / "store").exists()
+
+
+def test_a_file_that_cannot_be_read_is_a_fault_naming_it(synthetic_episode, tmp_path: Path):
+    good = synthetic_episode(tmp_path, GOOD)
+    gone = tmp_path / "gone.mcap"  # removed between discovery and reading
+    fault = _attempt(str(gone), "mcap", load_ingest_config())
+    assert isinstance(fault, DataError)
+    assert str(fault).startswith(f"{gone}: cannot read (") and "\n" not in str(fault)
+    digest, missing = hash_files([[good], [gone]], 2)
+    assert isinstance(digest, str) and len(digest) == 64
+    assert isinstance(missing, DataError) and str(missing).startswith(f"{gone}: cannot read")

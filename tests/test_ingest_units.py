@@ -159,6 +159,9 @@ def test_default_toml_equals_the_code_defaults():
     ("required = ['points', 'sonar']\n", "unknown role 'sonar'"),
     ("required = ['wrench']\n", "'points' cannot be optional"),
     ("[sync]\ntolerance_ms = 500.0\n", "tolerance_ms"),
+    ("[sync]\nrate_hz = 40.0\ntolerance_ms = 30.0\n", "tolerance_ms must lie in (0, one period]"),
+    ("[sampling]\nseed = -1\n", "sampling.seed must be >= 0"),
+    ("[sampling]\npoints = 200000\nheight = 17\n", "1 <= height <= 16"),
     ("[crop]\nz = [0.9, 0.1]\n", "crop.z"),
     ("[topics]\nwrench = '/camera/depth/points'\n", "same topic"),
 ])
@@ -167,6 +170,21 @@ def test_bad_ingest_configs_name_the_problem(tmp_path: Path, text: str, problem:
     path.write_text(text)
     with pytest.raises(ConfigError, match=problem.replace("(", r"\(")):
         load_ingest_config(path)
+
+
+def test_sync_tolerance_defaults_to_half_the_period(tmp_path: Path):
+    assert IngestConfig().sync.tolerance == 50.0
+    path = tmp_path / "lab.toml"
+    path.write_text("[sync]\nrate_hz = 5.0\n")  # the default follows a later layer's rate
+    cfg = load_ingest_config(path)
+    assert cfg.sync.tolerance_ms is None and cfg.sync.tolerance_ns == 100_000_000
+    assert cfg.content()["sync"] == {"rate_hz": 5.0, "tolerance_ms": 100.0}
+    fast = load_ingest_config(path, {"sync": {"rate_hz": 30}})  # 33 ms period: 50 ms is too much
+    assert fast.sync.tolerance == pytest.approx(500 / 30)
+    assert load_ingest_config(path, {"sync": {"tolerance_ms": 30}}).sync.tolerance == 30.0
+    # a store ingested with the old explicit 50 ms at 10 Hz has the same content as the default
+    assert load_ingest_config(overrides={"sync": {"tolerance_ms": 50}}).content() == (
+        IngestConfig().content())
 
 
 def test_overrides_apply_after_the_file(tmp_path: Path):

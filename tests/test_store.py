@@ -3,6 +3,8 @@ arrays and tensors; normalisation from the train split; Table I; splits helper."
 
 from __future__ import annotations
 
+import json
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -15,12 +17,13 @@ import pytest
 import torch
 
 from store import open_store, table_one
+from store.config import load_toml
 from store.dataset import FrameDataset
-from store.errors import DataError
+from store.errors import ConfigError, DataError
 from store.info import describe, stream_quality
 from store.schema import MODALITIES, SKEW_STREAMS
 from store.splits import assign_splits, subset_flags
-from store.stats import Moments
+from store.stats import Moments, train_normalization
 
 
 def test_polars_reads_the_store_as_it_is(tiny_store: Path):
@@ -228,3 +231,46 @@ def test_subset_flags():
     assert subset_flags("patch", "object")["single_contact"] is False
     assert subset_flags("none", "none") == {"all_contact": False, "single_contact": False,
                                             "no_contact": True}
+
+
+def _version_copy(tiny_store: Path, tmp_path: Path) -> Path:
+    """A writable copy of the tiny store's version folder."""
+    copy = tmp_path / "v000001"
+    shutil.copytree(open_store(tiny_store).path, copy)
+    return copy
+
+
+@pytest.mark.parametrize(("edit", "problem"), [
+    (lambda meta: [meta], "not a JSON object"),
+    (lambda meta: {k: v for k, v in meta.items() if k != "version"}, "lacks the key 'version'"),
+    (lambda meta: meta | {"modalities": {}}, "bad 'version' or modality shapes"),
+])
+def test_a_bad_dataset_json_is_one_error_naming_it(tiny_store: Path, tmp_path: Path, edit,
+                                                   problem: str):
+    folder = _version_copy(tiny_store, tmp_path)
+    meta_path = folder / "dataset.json"
+    meta_path.write_text(json.dumps(edit(json.loads(meta_path.read_text()))))
+    with pytest.raises(DataError) as exc:
+        open_store(folder)
+    assert str(exc.value).startswith(f"{meta_path}: ") and problem in str(exc.value)
+
+
+@pytest.mark.parametrize("damage", ["missing", "truncated"])
+def test_a_missing_or_damaged_chunk_is_one_error_naming_it(tiny_store: Path, tmp_path: Path,
+                                                           damage: str):
+    s = open_store(_version_copy(tiny_store, tmp_path))
+    chunk = s.path / str(s.episodes["chunk"][0])
+    if damage == "missing":
+        chunk.unlink()
+    else:
+        chunk.write_bytes(chunk.read_bytes()[:1000])
+    for read in (s.frames, lambda: train_normalization(s.path, s.episodes, s.shapes)):
+        with pytest.raises(DataError) as exc:
+            read()
+        assert str(exc.value).startswith(f"{chunk}: unreadable frames file")
+        assert "\n" not in str(exc.value)
+
+
+def test_a_config_path_that_cannot_be_read_is_a_config_error(tmp_path: Path):
+    with pytest.raises(ConfigError, match=f"{tmp_path}: cannot read the config file"):
+        load_toml(tmp_path)  # a folder

@@ -20,7 +20,7 @@ from unic.checkpoint import CHECKPOINT
 from unic.config import METHODS, load_train_config, parse_overrides, resolve
 from unic.infer import ContactEstimator
 from unic.labels import LabelConfig
-from unic.train import EpochEvent, run_dir, train_runs
+from unic.train import EpochEvent, resolve_device, run_dir, train_runs
 from unic.validate import evaluate_frames, evaluate_grid, load_validation
 
 TINY = load_train_config("tiny")
@@ -120,7 +120,9 @@ def test_resume_refuses_another_config(runs, tiny_store):
 
 def test_finished_run_resumes_to_its_result(runs, tiny_store):
     out, results = runs
-    again = train_runs(tiny_store, ["visual"], [0], out, TINY, resume=True)
+    elsewhere = load_train_config("tiny", overrides={"device": "cpu", "threads": 1,
+                                                     "val_batch_size": 7})
+    again = train_runs(tiny_store, ["visual"], [0], out, elsewhere, resume=True)
     assert again[0].losses == results["visual"].losses
     assert again[0].summary.equals(results["visual"].summary)
 
@@ -157,6 +159,22 @@ def test_config_errors_name_the_problem(tiny_store, tmp_path):
         train_runs(tiny_store, ["gpt"], [0], tmp_path, TINY)
     assert parse_overrides(["model.width=32", "device=cpu", "betas=[0.9, 0.95]"]) == \
         {"model": {"width": 32}, "device": "cpu", "betas": [0.9, 0.95]}
+    with pytest.raises(ConfigError, match="'model' was already set to a value"):
+        parse_overrides(["model=1", "model.width=32"])
+
+
+def test_devices_resolve_per_process(monkeypatch):
+    with pytest.raises(ConfigError, match="unknown device 'gpu'"):
+        resolve_device("gpu")
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+    assert resolve_device("auto") == torch.device("cpu")
+    with pytest.raises(ConfigError, match="CUDA is not available"):
+        resolve_device("cuda:0")
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: True)
+    monkeypatch.setenv("WORLD_SIZE", "2")
+    monkeypatch.setenv("LOCAL_RANK", "1")
+    assert resolve_device("auto") == resolve_device("cuda") == torch.device("cuda:1")
+    assert resolve_device("cuda:0") == torch.device("cuda:0")  # an explicit GPU is kept
 
 
 def test_augmentation_moves_each_cloud_rigidly_with_its_targets():

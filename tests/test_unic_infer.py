@@ -141,3 +141,11 @@ def test_checkpoint_of_another_architecture(run, tmp_path):
     save_file(load_file(str(run / CHECKPOINT)), str(path), metadata={"unic": json.dumps(meta)})
     with pytest.raises(CheckpointError, match=r"weights do not fit the model .*wrong shape"):
         ContactEstimator.load(path)
+
+
+def test_checkpoint_without_a_shape_table(run, tmp_path):
+    meta = {k: v for k, v in read_checkpoint(run).meta.items() if k != "shapes"}
+    path = tmp_path / CHECKPOINT
+    save_file(load_file(str(run / CHECKPOINT)), str(path), metadata={"unic": json.dumps(meta)})
+    with pytest.raises(CheckpointError, match="no readable shape table"):
+        ContactEstimator.load(path)

@@ -44,6 +44,13 @@ class Checkpoint:
         n = len(prefix) + 1
         return {k[n:]: v for k, v in self.tensors.items() if k.startswith(prefix + ".")}
 
+    def shapes(self) -> dict[str, tuple[int, ...]]:
+        """The per-frame shape table the model was built for (name → shape)."""
+        try:
+            return {str(k): tuple(int(n) for n in v) for k, v in self.meta["shapes"].items()}
+        except (KeyError, AttributeError, TypeError, ValueError):
+            raise CheckpointError(f"{self.path}: no readable shape table") from None
+
     def model_config(self) -> ModelConfig:
         """The architecture the checkpoint declares."""
         return self.train_config().model
@@ -125,7 +132,10 @@ def build_model(ckpt: Checkpoint, expected: ModelConfig | None = None) -> UNIC:
         if diff:
             raise CheckpointError(f"{ckpt.path}: checkpoint is of another architecture "
                                   f"(differs in model.{', model.'.join(diff)})")
-    model = UNIC(cfg, {k: tuple(v) for k, v in ckpt.meta["shapes"].items()})
+    try:
+        model = UNIC(cfg, ckpt.shapes())
+    except KeyError as exc:
+        raise CheckpointError(f"{ckpt.path}: shape table lacks {exc}") from None
     load_state(model, ckpt.section("model"), ckpt.path)
     return model
 

@@ -158,7 +158,7 @@ def train(
     ``torchrun --nproc-per-node 2 -m unic train ...``."""
     from rich.console import Console
 
-    from unic.config import METHODS, load_train_config, parse_overrides
+    from unic.config import METHODS, load_train_config, parse_overrides, resolve
     from unic.train import train_runs
     from unic.validate import grid_table
 
@@ -172,8 +172,9 @@ def train(
                              resume=resume, progress=update if progress else None,
                              console=console if verbose else None)
     for r in results:
+        last = resolve(cfg, r.method).val_last_k
         console.print(grid_table(r.summary, f"{r.method} seed {r.seed}: mean of the last "
-                                 "validations"))
+                                 f"{last} validations"))
         _echo(f"{r.method} seed {r.seed}: {r.run_dir}")
 
 
@@ -237,7 +238,7 @@ def demo(
     workers: Workers = 0,
 ) -> None:
     """The whole platform end to end: simulate, ingest, train the four methods, evaluate,
-    report and write replays. Re-running reuses every finished stage."""
+    report and write replays. Re-running reuses the recording, store and finished runs."""
     from rich.console import Console
 
     from evaluate.runner import evaluate_runs

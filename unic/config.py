@@ -137,5 +137,7 @@ def parse_overrides(items: list[str]) -> dict[str, Any]:
         node = out
         for part in parents:
             node = node.setdefault(part, {})
+            if not isinstance(node, dict):
+                raise ConfigError(f"override {item!r}: {part!r} was already set to a value")
         node[leaf] = value
     return out

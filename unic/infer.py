@@ -125,7 +125,7 @@ class ContactEstimator:
     def _trace(self, args: tuple[Tensor, ...], skip: tuple[str, ...]) -> torch.jit.ScriptModule:
         """A frozen TorchScript trace of the model with the ``skip`` encoders left out."""
         with warnings.catch_warnings(), torch.no_grad():
-            # TorchScript is deprecated from torch 2.10 on, and still the fastest path here.
+            # TorchScript is deprecated (torch 2.13 warns), and still the fastest path here.
             warnings.simplefilter("ignore", torch.jit.TracerWarning)
             warnings.simplefilter("ignore", DeprecationWarning)
             traced = torch.jit.trace(Skipping(self.model, skip).eval(), args, check_trace=False)
@@ -184,5 +184,6 @@ def _canonical_quaternion(q: np.ndarray) -> np.ndarray:
     """Unit quaternions (B, 4) with w >= 0 (the store's convention); others are refused."""
     norm = np.linalg.norm(q, axis=1)
     if (np.abs(norm - 1) > _UNIT_TOLERANCE).any():
-        raise InputError(f"rotation: not a unit quaternion (norm {norm.max():.4g})")
+        worst = norm[np.argmax(np.abs(norm - 1))]
+        raise InputError(f"rotation: not a unit quaternion (norm {worst:.4g})")
     return np.where(q[:, 3:] < 0, -q, q).astype(np.float32)

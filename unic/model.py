@@ -151,7 +151,9 @@ def group_points(xyz: Tensor, groups: int) -> Tensor:
         centres_t = torch.stack(centres, 1)  # (B, G, 3)
         cell = torch.cdist(xyz, centres_t).argmin(-1)  # (B, M)
         onehot = F.one_hot(cell, groups).to(xyz.dtype).transpose(1, 2)  # (B, G, M)
-        return onehot / onehot.sum(-1, keepdim=True)  # every cell holds its centre: sum >= 1
+        # A cell can be empty only when the cloud has fewer than G distinct points (padding):
+        # it then averages nothing (a zero token) rather than 0 / 0.
+        return onehot / onehot.sum(-1, keepdim=True).clamp_min(1)
 
 
 class PointEncoder(nn.Module):

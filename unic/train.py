@@ -13,7 +13,8 @@ labels computed once), then trains every (method, seed) into its own run folder:
                                metric, value, n_frames, validations)
 
 Every random choice derives from (seed, epoch): the model initialisation from the seed, each
-epoch's shuffle and masking from (seed, epoch, rank). A checkpoint is written after every epoch,
+epoch's shuffle from (seed, epoch) (the same on every rank), its masking and augmentation from
+(seed, epoch, rank). A checkpoint is written after every epoch,
 so ``resume`` continues from the last completed epoch and reproduces the uninterrupted run.
 
 Distributed: launched by ``torchrun`` (``WORLD_SIZE``/``RANK`` in the environment), every
@@ -48,16 +49,17 @@ from unic.checkpoint import CHECKPOINT, config_diff, load_state, read_checkpoint
 from unic.config import METHODS, AugmentConfig, TrainConfig, resolve
 from unic.data import FrameSet, load_frames
 from unic.model import UNIC
-from unic.validate import GRID_SCHEMA, evaluate_grid, grid_table, load_validation
+from unic.validate import evaluate_grid, grid_table, load_validation
 
-__all__ = ["EpochEvent", "Progress", "RunResult", "run_dir", "train_runs"]
+__all__ = ["EpochEvent", "Progress", "RunResult", "resolve_device", "run_dir",
+           "train_runs"]
 
 Progress = Callable[[int, int, str], None]
 """``progress(steps done, steps in all runs, what is training)``."""
 
+EXECUTION_KEYS = ("device", "threads", "val_batch_size")  # may change when a run resumes
 DEBUG_STEPS = 3  # steps per epoch in a debug run
 DEBUG_VAL_FRAMES = 64  # validation frames per object set in a debug run
-LOG_SCHEMA = {"epoch": pl.Int64, "step": pl.Int64, **GRID_SCHEMA}
 
 
 @dataclass(frozen=True)
@@ -118,14 +120,22 @@ class _Dist:
             dist.barrier()
 
 
-def _device(cfg: TrainConfig) -> torch.device:
-    if cfg.device == "auto":
-        cuda = torch.cuda.is_available()
-        local = int(os.environ.get("LOCAL_RANK", "0"))
-        return torch.device(f"cuda:{local}" if cuda else "cpu")
-    if cfg.device.startswith("cuda") and not torch.cuda.is_available():
-        raise ConfigError(f"device {cfg.device!r} asked for, but CUDA is not available")
-    return torch.device(cfg.device)
+def resolve_device(name: str) -> torch.device:
+    """The torch device for ``name`` (``auto``, ``cpu``, ``cuda``, ``cuda:N``): ``auto`` is CUDA
+    where available; under torchrun, ``auto`` and ``cuda`` mean this process's ``LOCAL_RANK``
+    GPU. A name torch does not know, or CUDA where there is none, is a :class:`ConfigError`."""
+    cuda = torch.cuda.is_available()
+    if name == "auto":
+        name = "cuda" if cuda else "cpu"
+    if name == "cuda" and int(os.environ.get("WORLD_SIZE", "1")) > 1:
+        name = f"cuda:{int(os.environ.get('LOCAL_RANK', '0'))}"
+    try:
+        device = torch.device(name)
+    except RuntimeError:
+        raise ConfigError(f"unknown device {name!r} (auto, cpu, cuda or cuda:N)") from None
+    if device.type == "cuda" and not cuda:
+        raise ConfigError(f"device {name!r} asked for, but CUDA is not available")
+    return device
 
 
 def _generator(device: torch.device, *key: int) -> torch.Generator:
@@ -143,7 +153,8 @@ def _optimizer(model: UNIC, cfg: TrainConfig) -> torch.optim.AdamW:
 
 
 def _lr(cfg: TrainConfig, step: int, total: int, per_epoch: int) -> float:
-    """Linear warm-up, then cosine decay from ``lr`` to ``min_lr`` at the last step."""
+    """Linear warm-up, then cosine decay from ``lr`` towards ``min_lr`` (reached one step
+    after the last)."""
     warmup = round(cfg.warmup_epochs * per_epoch)
     if step < warmup:
         return cfg.lr * (step + 1) / warmup
@@ -193,9 +204,7 @@ def _fit(model: UNIC, data: FrameSet, val: FrameSet, cfg: TrainConfig, method: s
     ddp = (torch.nn.parallel.DistributedDataParallel(model, device_ids=[device] if
                                                      device.type == "cuda" else None)
            if world.world > 1 else model)
-    per_epoch = max(1, len(data) // cfg.batch_size)
-    if cfg.debug:
-        per_epoch = min(per_epoch, DEBUG_STEPS)
+    per_epoch = _steps(cfg, len(data))
     total = cfg.epochs * per_epoch
     for epoch in range(start_epoch, cfg.epochs):
         model.train()
@@ -322,20 +331,26 @@ def _restore(path: Path, resolved: dict[str, Any], model: UNIC,
              optimizer: torch.optim.Optimizer, device: torch.device) -> int:
     """Load checkpoint ``path`` into ``model`` and ``optimizer``; returns its epoch.
 
-    Refuses a checkpoint of another method, seed or config, naming the differing keys.
+    Refuses a checkpoint of another method, seed or config, naming the differing keys; how
+    the run executes (``EXECUTION_KEYS``) may change.
     """
     ckpt = read_checkpoint(path)
-    diff = config_diff(resolved, {k: ckpt.meta.get(k) for k in resolved})
+    diff = [k for k in config_diff(resolved, {k: ckpt.meta.get(k) for k in resolved})
+            if k.removeprefix("config.") not in EXECUTION_KEYS]
     if diff:
         raise CheckpointError(f"{path}: checkpoint is of another config (differs in "
                               f"{', '.join(diff)})")
     load_state(model, ckpt.section("model"), path)
     state: dict[int, dict[str, Tensor]] = {}
-    for name, value in ckpt.section("optim").items():
-        index, key = name.split(".", 1)
-        state.setdefault(int(index), {})[key] = value.to(device) if value.dim() else value
-    optimizer.load_state_dict({"state": state, "param_groups": ckpt.meta["optimizer"]})
-    return int(ckpt.meta["epoch"])
+    try:
+        for name, value in ckpt.section("optim").items():
+            index, key = name.split(".", 1)
+            state.setdefault(int(index), {})[key] = value.to(device) if value.dim() else value
+        optimizer.load_state_dict({"state": state, "param_groups": ckpt.meta["optimizer"]})
+        return int(ckpt.meta["epoch"])
+    except (KeyError, ValueError, TypeError) as exc:
+        raise CheckpointError(f"{path}: no usable optimiser state to resume from ({exc!r})"
+                              ) from None
 
 
 def _stepper(progress: Progress | None, total: int) -> Callable[[int, str | None], None]:
@@ -361,14 +376,14 @@ def train_runs(store: str | Path | Any, methods: Sequence[str], seeds: Sequence[
     ``resume`` continues runs that have a checkpoint (a finished run is not trained again);
     without it, an existing run folder is a :class:`ConfigError`. ``progress(steps done,
     steps in all, text)`` is called after every step (rank 0); ``console`` (a
-    ``rich.console.Console``) receives each validation as a compact table and the final
-    summaries. ``on_epoch`` is called after every epoch's
-    checkpoint. Under torchrun every process calls this; only rank 0 returns results.
+    ``rich.console.Console``) receives each validation as a compact table. ``on_epoch`` is
+    called after every epoch's checkpoint. Under torchrun every process calls this; only
+    rank 0 returns results.
     """
     unknown = [m for m in methods if m not in METHODS]
     if unknown:
         raise ConfigError(f"unknown method {unknown[0]!r} (methods: {', '.join(METHODS)})")
-    device = _device(config)
+    device = resolve_device(config.device)
     world = _Dist.from_env(device)
     if config.threads:
         torch.set_num_threads(config.threads)
@@ -417,8 +432,4 @@ def _train_all(store: str | Path | Any, methods: Sequence[str], seeds: Sequence[
         for seed in seeds:
             results.append(_train_one(store_path, opened, data, val, method, seed, Path(out),
                                       config, resume, world, device, bar, report))
-    if console is not None and world.main:
-        for r in results:
-            console.print(grid_table(r.summary, f"{r.method} seed {r.seed}: mean of the last "
-                                     f"{resolve(config, r.method).val_last_k} validations"))
     return results if world.main else []

@@ -105,11 +105,15 @@ def evaluate_grid(model: UNIC, frames: FrameSet | Any, conditions: Sequence[str]
     """Tidy metric means: objects x subset x condition x metric → ``value``, ``n_frames``.
 
     ``frames`` is a :class:`FrameSet` (see :func:`load_validation`) or a store, whose val split
-    is then loaded with ``labels``. Metrics per subset follow :data:`SUBSET_METRICS`; an empty
-    group gives ``value`` NaN with ``n_frames`` 0.
+    is then loaded with ``labels``, required then: the labels the model was trained with.
+    Metrics per subset follow :data:`SUBSET_METRICS`; an empty group gives ``value`` NaN with
+    ``n_frames`` 0.
     """
     if not isinstance(frames, FrameSet):
-        frames = load_validation(frames, labels or LabelConfig())
+        if labels is None:
+            raise TypeError("evaluate_grid on a store needs the labels the model was trained "
+                            "with")
+        frames = load_validation(frames, labels)
     rows = []
     for cond in conditions_for(model, conditions):
         scores = _scores(model, frames, cond, batch_size)

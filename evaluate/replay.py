@@ -41,7 +41,6 @@ class EpisodeReplay:
     wrench: np.ndarray  # (F, 6) N, N*m; NaN where missing
     tactile: np.ndarray  # (F, 2, H, W, 2) mm; NaN where missing
     metrics: dict[str, np.ndarray]  # name -> (F,), NaN where undefined
-    removed: tuple[str, ...] = ()  # modalities removed at test time
 
 
 def _colors(affordance: np.ndarray) -> np.ndarray:
@@ -104,10 +103,8 @@ def write_replay(path: str | Path, replay: EpisodeReplay) -> Path:
     rec = rr.RecordingStream("unic", recording_id=f"{replay.method}-{replay.episode_id}")
     with atomic_file(path) as tmp:
         rec.save(tmp, default_blueprint=_blueprint())
-        removed = ", ".join(replay.removed) or "none"
         rec.log("/info", rr.TextDocument(
-            f"episode {replay.episode_id}, method {replay.method}, removed modalities: "
-            f"{removed}"), static=True)
+            f"episode {replay.episode_id}, method {replay.method}, all modalities"), static=True)
         for i in range(len(replay.time_ns)):
             rec.set_time("frame", sequence=i)
             rec.set_time("sensor_time", timestamp=np.datetime64(int(replay.time_ns[i]), "ns"))

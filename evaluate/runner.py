@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
@@ -21,7 +22,7 @@ import polars as pl
 from evaluate.replay import EpisodeReplay, write_replay
 from evaluate.timing import time_conditions
 from store.atomic import atomic_file, write_text_atomic
-from store.errors import DataError
+from store.errors import ConfigError, DataError
 from store.provenance import provenance
 from store.schema import SUBSETS
 
@@ -67,10 +68,10 @@ def find_runs(runs: str | Path) -> list[Run]:
     methods with different seed sets, or runs of different protocols, labels or stores.
     """
     runs = Path(runs)
-    folders = sorted(p.parent for p in runs.glob("*/seed*/config.json"))
+    folders = [p.parent for p in runs.glob("*/seed*/config.json")]
     if not folders:
         raise DataError(f"{runs}: no training runs (expected <method>/seed<k>/config.json)")
-    found = [_read_run(f) for f in folders]
+    found = sorted((_read_run(f) for f in folders), key=lambda r: (r.method, r.seed))
     methods = sorted({r.method for r in found})
     seeds = {m: {r.seed for r in found if r.method == m} for m in methods}
     every = set().union(*seeds.values())
@@ -146,6 +147,14 @@ def _write_replays(model: Any, method: str, store: Any, frames: Any, folder: Pat
     return written
 
 
+def _complete_frame(frames: Any) -> dict[str, np.ndarray]:
+    """The first validation frame with every modality present: the one inference is timed on."""
+    complete = np.flatnonzero(frames.inputs["present"].all(1).numpy())
+    if not len(complete):
+        raise DataError("no validation frame has every modality present to time inference on")
+    return {k: v[complete[0]].numpy() for k, v in frames.inputs.items() if k != "present"}
+
+
 def _write_parquet(path: Path, table: pl.DataFrame) -> None:
     with atomic_file(path) as tmp:
         table.write_parquet(tmp)
@@ -161,19 +170,22 @@ def evaluate_runs(runs: str | Path, out: str | Path, store_path: str | Path | No
     ``progress(done, total, what)`` is called as runs are evaluated.
     """
     from store import open_store, table_one
+    from store.config import from_mapping
     from unic.checkpoint import build_model, read_checkpoint
     from unic.infer import ContactEstimator
     from unic.labels import LabelConfig
+    from unic.train import resolve_device
     from unic.validate import evaluate_grid, load_validation
 
+    if timing_passes < 1:
+        raise ConfigError(f"timing passes must be at least 1, got {timing_passes}")
+    torch_device = resolve_device(device)
     found = find_runs(runs)
     trained_on = found[0].store
     store = open_store(store_path or trained_on["path"])
     if store.version != trained_on["version"]:
         raise DataError(f"{store.path}: store version {store.version}, but the runs were "
                         f"trained on version {trained_on['version']} of {trained_on['path']}")
-    from store.config import from_mapping
-
     labels = from_mapping(LabelConfig, found[0].labels, "run labels")
     val = load_validation(store, labels)
     out = Path(out)
@@ -183,14 +195,14 @@ def evaluate_runs(runs: str | Path, out: str | Path, store_path: str | Path | No
     for i, run in enumerate(found):
         if progress:
             progress(i, len(found), f"{run.method} seed {run.seed}")
-        model = build_model(read_checkpoint(run.folder / "checkpoint.safetensors")).to(device)
+        model = build_model(read_checkpoint(run.folder / "checkpoint.safetensors")).to(torch_device)
         tables.append(_tagged(pl.read_parquet(run.folder / "summary.parquet"), run,
                               "validation"))
         tables.append(_tagged(evaluate_grid(model, val), run, "final"))
         if run.method not in timed:  # one timing per method: the weights do not change it
-            estimator = ContactEstimator(model, device)
-            first = {k: v[0].numpy() for k, v in val.inputs.items() if k != "present"}
-            timings.append(time_conditions(estimator, first, run.method, timing_passes))
+            estimator = ContactEstimator(model, torch_device)
+            timings.append(time_conditions(estimator, _complete_frame(val), run.method,
+                                           timing_passes))
             timed.add(run.method)
             if run.method in replay_methods:
                 replays += _write_replays(model, run.method, store, val, out / "replays",
@@ -217,6 +229,7 @@ def evaluate_runs(runs: str | Path, out: str | Path, store_path: str | Path | No
         "subsets": list(SUBSETS),
         "replays": [p.name for p in replays],
         "provenance": provenance(),
+        "created": datetime.now(UTC).isoformat(timespec="seconds"),
     }
     write_text_atomic(out / "evaluation.json", json.dumps(evaluation, indent=1) + "\n")
     return out

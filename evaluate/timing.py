@@ -27,7 +27,7 @@ WARMUP = 10
 
 
 def device_name(device: torch.device) -> str:
-    """A readable name: the GPU model, or the CPU model and thread count."""
+    """A readable name: the GPU model, or ``CPU <model>`` (threads are a column of their own)."""
     if device.type == "cuda":
         return torch.cuda.get_device_name(device)
     return f"CPU {cpu_model()}"

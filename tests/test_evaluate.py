@@ -10,10 +10,10 @@ import polars as pl
 import pytest
 from rerun.chunk import RrdReader
 
-from evaluate.runner import evaluate_runs, find_runs
+from evaluate.runner import _complete_frame, evaluate_runs, find_runs
 from reports import load_results, render_report
 from store import open_store
-from store.errors import DataError
+from store.errors import ConfigError, DataError
 from unic.checkpoint import build_model, read_checkpoint
 from unic.config import METHODS, load_train_config
 from unic.train import train_runs
@@ -121,6 +121,23 @@ def _copy(runs: Path, tmp_path: Path) -> Path:
     dst = tmp_path / "runs"
     shutil.copytree(runs, dst)
     return dst
+
+
+def test_inference_is_timed_on_a_frame_with_every_modality(tiny_store):
+    val = load_validation(open_store(tiny_store), load_train_config("tiny").labels)
+    val.inputs["present"][0, 1] = False  # frame 0 lost its rotation: a zero quaternion
+    frame = _complete_frame(val)
+    np.testing.assert_array_equal(frame["rotation"], val.inputs["rotation"][1].numpy())
+    val.inputs["present"][:, 2] = False
+    with pytest.raises(DataError, match="no validation frame has every modality"):
+        _complete_frame(val)
+
+
+def test_evaluate_options_are_checked(runs, tmp_path):
+    with pytest.raises(ConfigError, match="unknown device 'gpu'"):
+        evaluate_runs(runs, tmp_path / "res", device="gpu")
+    with pytest.raises(ConfigError, match="timing passes must be at least 1"):
+        evaluate_runs(runs, tmp_path / "res", timing_passes=0)
 
 
 def test_mixed_or_unfinished_runs_are_refused_naming_what_is_wrong(runs, tmp_path):

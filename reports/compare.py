@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import polars as pl
 
-from .labels import METRICS, OBJECTS, REMOVALS, condition_label, method_label, not_applicable
+from .labels import METRICS, OBJECTS, REMOVALS, condition_heading, method_label, not_applicable
 from .paper import paper_value
 
 __all__ = [
@@ -44,8 +44,7 @@ class Side:
     @property
     def label(self) -> str:
         """``UNIC (no Tac)``."""
-        cond = "All" if self.condition == "all" else f"no {condition_label(self.condition)}"
-        return f"{method_label(self.method)} ({cond})"
+        return f"{method_label(self.method)} ({condition_heading(self.condition)})"
 
 
 FINDINGS: dict[str, str] = {

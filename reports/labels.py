@@ -20,6 +20,7 @@ __all__ = [
     "OBJECT_LABELS",
     "REMOVALS",
     "MetricSpec",
+    "condition_heading",
     "condition_label",
     "method_label",
     "method_order",
@@ -110,6 +111,13 @@ def method_order(methods: set[str] | list[str] | tuple[str, ...]) -> list[str]:
 def condition_label(condition: str) -> str:
     """The paper's column heading of a condition (``FT & Tac``)."""
     return next(c.label for c in CONDITIONS if c.name == condition)
+
+
+def condition_heading(condition: str, capital: bool = False) -> str:
+    """A condition's short heading: ``All``, or the modality removed (``no FT & Tac``)."""
+    if condition == "all":
+        return "All"
+    return f"{'No' if capital else 'no'} {condition_label(condition)}"
 
 
 def metric_spec(name: str) -> MetricSpec:

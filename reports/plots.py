@@ -19,7 +19,7 @@ from store.schema import CONDITIONS
 from .labels import (
     OBJECTS,
     MetricSpec,
-    condition_label,
+    condition_heading,
     method_label,
     metric_spec,
     not_applicable,
@@ -55,8 +55,7 @@ def _bars(ax: Axes, results: Results, spec: MetricSpec, objects: str,
                    label=method_label(method))
             heights += ys
     ax.set_xticks(range(len(CONDITIONS)),
-                  ["All" if c.name == "all" else f"no {condition_label(c.name)}"
-                   for c in CONDITIONS])
+                  [condition_heading(c.name) for c in CONDITIONS])
     ax.set_title(f"{spec.short}, {objects} objects", fontsize=10)
     positive = [h for h in heights if h > 0]
     if not heights:

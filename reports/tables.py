@@ -15,6 +15,7 @@ from .labels import (
     OBJECT_LABELS,
     OBJECTS,
     MetricSpec,
+    condition_heading,
     condition_label,
     method_label,
     metric_spec,
@@ -53,17 +54,13 @@ _PAPER_NOTE = (f"The paper's numbers, for reference ({PAPER_SOURCE}). Bold marks
 _PAPER_REF = f"The paper's numbers, for reference ({PAPER_SOURCE})."
 
 
-def _short(condition: str) -> str:
-    return "All" if condition == "all" else f"no {condition_label(condition)}"
-
-
 def _grid_header() -> tuple[tuple[tuple[Span, ...], ...], tuple[str, ...]]:
     """The paper's Tables II to IV header: objects / (All | removals) / condition."""
     n = len(_CONDITIONS)
     groups = tuple(Span(OBJECT_LABELS[o], n, rule=True) for o in OBJECTS)
     removal = (Span(""), Span("Test-time modality removal", n - 1, rule=True)) * len(OBJECTS)
     leaves = tuple(Span(condition_label(c)) for c in _CONDITIONS) * len(OBJECTS)
-    flat = tuple(f"{o.capitalize()}: {_short(c)}" for o in OBJECTS for c in _CONDITIONS)
+    flat = tuple(f"{o.capitalize()}: {condition_heading(c)}" for o in OBJECTS for c in _CONDITIONS)
     return (groups, removal, leaves), flat
 
 
@@ -205,7 +202,7 @@ def _timing_caption(results: Results) -> str:
 
 def timing_table(results: Results) -> Table:
     """Table V: inference time (ms) per condition, one row per method and device."""
-    labels = tuple("All" if c == "all" else f"No {condition_label(c)}" for c in _CONDITIONS)
+    labels = tuple(condition_heading(c, capital=True) for c in _CONDITIONS)
     groups = _timing_rows(results)
     several = len({(d, t) for _, d, t in groups}) > 1
     index = {(r["method"], r["device"], r["threads"], r["condition"]): r
@@ -236,7 +233,7 @@ def timing_table(results: Results) -> Table:
 
 def paper_timing_table() -> Table:
     """The paper's Table V (UNIC only, RTX 3080; printed in seconds, shown in ms)."""
-    labels = tuple("All" if c == "all" else f"No {condition_label(c)}" for c in _CONDITIONS)
+    labels = tuple(condition_heading(c, capital=True) for c in _CONDITIONS)
     rows = tuple(Row(f"{method_label(m)} ({PAPER_TIMING_DEVICE})",
                      tuple(Cell.not_applicable() if v is None else Cell.value(v, None, 1)
                            for v in values))

@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 
 from bench.common import machine
+from store.atomic import write_text_atomic
 
 
 def record(preset: str, out: Path, seed: int) -> float:
@@ -164,7 +165,7 @@ def main() -> None:
         shutil.rmtree(tmp, ignore_errors=True)
     _print(figures)
     if args.json:
-        args.json.write_text(json.dumps(figures, indent=1) + "\n")
+        write_text_atomic(args.json, json.dumps(figures, indent=1) + "\n")
 
 
 def _print(figures: dict[str, Any]) -> None:

@@ -41,6 +41,7 @@ import torch
 import torch.nn.functional as F
 
 from bench.common import machine as common_machine
+from store.atomic import write_text_atomic
 from store.schema import CONDITIONS
 from unic.config import METHODS, TrainConfig, method_model
 from unic.infer import ContactEstimator, Skipping
@@ -208,6 +209,7 @@ def main() -> None:
     p.add_argument("--json", help="write the figures to this file")
     args = p.parse_args()
     torch.set_num_threads(args.threads)
+    torch.manual_seed(0)  # the random weights; latency does not depend on them
     print(machine())
     model = (ContactEstimator.load(args.checkpoint).model if args.checkpoint
              else UNIC(ModelConfig(), SHAPES)).eval()
@@ -245,8 +247,9 @@ def main() -> None:
                   f"frozen {fast:.3f} ms  train {fps:.0f} fr/s")
     print(f"\n{machine()}")
     if args.json:
-        Path(args.json).write_text(json.dumps({"machine": machine(), "latency": rows,
-                                               "train_fps": speed, "sweep": sweep}, indent=1))
+        write_text_atomic(Path(args.json), json.dumps(
+            {"machine": machine(), "latency": rows, "train_fps": speed, "sweep": sweep},
+            indent=1) + "\n")
 
 
 if __name__ == "__main__":

@@ -21,10 +21,10 @@ import polars as pl
 
 from evaluate.replay import EpisodeReplay, write_replay
 from evaluate.timing import time_conditions
-from store.atomic import atomic_file, write_text_atomic
+from store.atomic import write_parquet_atomic, write_text_atomic
 from store.errors import ConfigError, DataError
 from store.provenance import provenance
-from store.schema import SUBSETS
+from store.schema import OBJECT_SETS, SUBSETS
 
 __all__ = ["METRICS_SCHEMA", "Run", "evaluate_runs", "find_runs", "summarise"]
 
@@ -109,7 +109,7 @@ def _tagged(grid: pl.DataFrame, run: Run, source: str) -> pl.DataFrame:
 def _replay_episodes(frames: Any, per_group: int = 1) -> list[str]:
     """Validation episodes to replay: per object set, one of each kind of scene."""
     chosen: list[str] = []
-    for objects in ("seen", "unseen"):
+    for objects in OBJECT_SETS:
         for subset in ("single_contact", "all_contact", "no_contact"):
             mask = (frames.objects == objects) & frames.subsets[subset]
             if subset == "all_contact":
@@ -153,11 +153,6 @@ def _complete_frame(frames: Any) -> dict[str, np.ndarray]:
     if not len(complete):
         raise DataError("no validation frame has every modality present to time inference on")
     return {k: v[complete[0]].numpy() for k, v in frames.inputs.items() if k != "present"}
-
-
-def _write_parquet(path: Path, table: pl.DataFrame) -> None:
-    with atomic_file(path) as tmp:
-        table.write_parquet(tmp)
 
 
 def evaluate_runs(runs: str | Path, out: str | Path, store_path: str | Path | None = None,
@@ -210,10 +205,10 @@ def evaluate_runs(runs: str | Path, out: str | Path, store_path: str | Path | No
     if progress:
         progress(len(found), len(found), "done")
     metrics = pl.concat(tables).cast(METRICS_SCHEMA)
-    _write_parquet(out / "metrics.parquet", metrics)
-    _write_parquet(out / "summary.parquet", summarise(metrics))
-    _write_parquet(out / "timing.parquet", pl.concat(timings))
-    _write_parquet(out / "dataset.parquet", table_one(store))
+    write_parquet_atomic(out / "metrics.parquet", metrics)
+    write_parquet_atomic(out / "summary.parquet", summarise(metrics))
+    write_parquet_atomic(out / "timing.parquet", pl.concat(timings))
+    write_parquet_atomic(out / "dataset.parquet", table_one(store))
     seeds = sorted({r.seed for r in found})
     first = found[0]
     evaluation = {

@@ -81,7 +81,7 @@ def _is_bag(folder: Path) -> bool:
 
 
 def _walk(path: Path) -> list[Source]:
-    if path.is_file():
+    if not path.is_dir():  # a file, or a broken link: reading it reports the fault
         return [Source(path, "mcap")] if path.suffix == ".mcap" else []
     if _is_bag(path):
         return [Source(path, "rosbag2")]

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from store.schema import CONDITIONS, SUBSETS, Condition
+from store.schema import CONDITIONS, OBJECT_SETS, SUBSETS, Condition
 
 __all__ = [
     "CONDITION_NAMES",
@@ -38,7 +38,7 @@ METHOD_LABELS: dict[str, str] = {
     "visual": "Visual Estimation",
 }
 
-OBJECTS: tuple[str, ...] = ("seen", "unseen")
+OBJECTS: tuple[str, ...] = OBJECT_SETS
 OBJECT_LABELS: dict[str, str] = {"seen": "Seen objects", "unseen": "Unseen objects"}
 
 CONDITION_NAMES: tuple[str, ...] = tuple(c.name for c in CONDITIONS)

@@ -18,19 +18,17 @@ from typing import Any
 import polars as pl
 
 from store.errors import DataError
-from store.schema import SUBSETS
+from store.schema import SUBSETS, TABLE_ONE_GROUPS
 
 from .labels import CONDITION_NAMES, METRIC_NAMES, OBJECTS, method_order
 
 __all__ = [
-    "DATASET_GROUPS",
     "FILES",
     "Results",
     "Stat",
     "load_results",
 ]
 
-DATASET_GROUPS = ("all", "train", "valid", "all_contact", "single_contact", "no_contact")
 SOURCES = ("validation", "final")
 
 # Column name -> kind, per file; kinds are checked loosely (any integer width, any float).
@@ -53,7 +51,7 @@ _KEYS: dict[str, tuple[str, ...]] = {
 }
 _DOMAINS: dict[str, tuple[str, ...]] = {
     "objects": OBJECTS, "subset": SUBSETS, "condition": CONDITION_NAMES,
-    "metric": METRIC_NAMES, "source": SOURCES, "group": DATASET_GROUPS,
+    "metric": METRIC_NAMES, "source": SOURCES, "group": TABLE_ONE_GROUPS,
 }
 FILES: tuple[str, ...] = (*_COLUMNS, "evaluation.json")
 """The files a results folder must hold."""

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 
-from store.schema import CONDITIONS
+from store.schema import CONDITIONS, TABLE_ONE_GROUPS
 
 from .compare import Comparison
 from .labels import (
@@ -30,7 +30,7 @@ from .paper import (
     PAPER_TIMING_MS,
     paper_value,
 )
-from .results import DATASET_GROUPS, Results, Stat
+from .results import Results, Stat
 
 __all__ = [
     "comparison_table",
@@ -146,11 +146,11 @@ def paper_metric_table(spec: MetricSpec) -> Table | None:
 def _count_table(key: str, title: str, caption: str,
                  count: Callable[[str, str], tuple[int, int] | None],
                  reference: bool = False) -> Table:
-    labels = tuple(_GROUP_LABELS[g] for g in DATASET_GROUPS)
+    labels = tuple(_GROUP_LABELS[g] for g in TABLE_ONE_GROUPS)
     rows = []
     for objects in OBJECTS:
         cells = []
-        for group in DATASET_GROUPS:
+        for group in TABLE_ONE_GROUPS:
             value = count(objects, group)
             cells.append(Cell.missing() if value is None
                          else Cell.literal(f"{value[0]}/{value[1]}"))

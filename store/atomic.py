@@ -12,8 +12,10 @@ import os
 import uuid
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
-__all__ = ["TMP_PREFIX", "atomic_file", "temp_sibling", "write_text_atomic"]
+__all__ = ["TMP_PREFIX", "atomic_file", "temp_sibling", "write_parquet_atomic",
+           "write_text_atomic"]
 
 TMP_PREFIX = ".tmp-"
 """Temporary outputs are hidden (this prefix) and end in ``.part``: no glob for the final
@@ -43,3 +45,9 @@ def write_text_atomic(final: str | Path, text: str) -> None:
     """Write ``text`` to ``final`` atomically."""
     with atomic_file(final) as tmp:
         tmp.write_text(text)
+
+
+def write_parquet_atomic(final: str | Path, table: Any) -> None:
+    """Write the polars DataFrame ``table`` to the Parquet file ``final`` atomically."""
+    with atomic_file(final) as tmp:
+        table.write_parquet(tmp)

@@ -12,26 +12,25 @@ from typing import Any
 import polars as pl
 
 from store.reader import Store
-from store.schema import SKEW_STREAMS, SPLITS, SUBSETS
+from store.schema import OBJECT_SETS, SKEW_STREAMS, SPLITS, SUBSETS, TABLE_ONE_GROUPS
 from store.tables import EPISODE_QUALITY
 
-__all__ = ["GROUPS", "describe", "episode_quality", "stream_quality", "table_one"]
+__all__ = ["describe", "episode_quality", "stream_quality", "table_one"]
 
-GROUPS = ("all", "train", "valid", *SUBSETS)
 """Table I columns, in order; the subsets are of the validation split."""
 
 
 def table_one(store: Store) -> pl.DataFrame:
-    """Tidy Table I: ``objects`` (seen/unseen), ``group`` (:data:`GROUPS`), ``episodes``,
-    ``frames`` (the ``dataset.parquet`` layout of the evaluation results)."""
+    """Tidy Table I: ``objects`` (seen/unseen), ``group`` (``TABLE_ONE_GROUPS``),
+    ``episodes``, ``frames`` (the ``dataset.parquet`` layout of the evaluation results)."""
     ep = store.episodes
     val = pl.col("split") == "val"
     filters = {"all": pl.lit(True), "train": pl.col("split") == "train", "valid": val,
                **{s: val & pl.col(s) for s in SUBSETS}}
     rows = []
-    for objects in ("seen", "unseen"):
+    for objects in OBJECT_SETS:
         part = ep.filter(pl.col("object_set") == objects)
-        for group in GROUPS:
+        for group in TABLE_ONE_GROUPS:
             sel = part.filter(filters[group])
             rows.append({"objects": objects, "group": group, "episodes": len(sel),
                          "frames": int(sel["frames"].sum()) if len(sel) else 0})
@@ -80,10 +79,10 @@ def describe(store: Store) -> list[Any]:
 
     head = Table(title=f"{store.path} (version {store.version}): episodes/frames")
     head.add_column("")
-    for g in GROUPS:
+    for g in TABLE_ONE_GROUPS:
         head.add_column(g.replace("_", " "), justify="right")
     counts = table_one(store)
-    for objects in ("seen", "unseen"):
+    for objects in OBJECT_SETS:
         part = counts.filter(pl.col("objects") == objects)
         head.add_row(objects, *(f"{e}/{f}" for e, f in zip(part["episodes"], part["frames"],
                                                            strict=True)))

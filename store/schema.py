@@ -9,15 +9,19 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from record.contract import OBJECT_SETS
+
 __all__ = [
     "CONDITIONS",
     "FORMAT",
     "MODALITIES",
     "NUM_POINTS",
+    "OBJECT_SETS",
     "SCHEMA_VERSION",
     "SKEW_STREAMS",
     "SPLITS",
     "SUBSETS",
+    "TABLE_ONE_GROUPS",
     "Condition",
     "Modality",
     "condition",
@@ -56,6 +60,9 @@ SPLITS = ("train", "val")
 
 SUBSETS = ("all_contact", "single_contact", "no_contact")
 """Table I subsets: any contact; object-on-table contact only (point, line or patch); none."""
+
+TABLE_ONE_GROUPS = ("all", "train", "valid", *SUBSETS)
+"""Table I columns per object set (:data:`OBJECT_SETS`, the recording contract's)."""
 
 
 @dataclass(frozen=True)

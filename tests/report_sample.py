@@ -15,8 +15,7 @@ import numpy as np
 import polars as pl
 
 from reports.labels import METHODS, METRICS, OBJECTS, not_applicable
-from reports.results import DATASET_GROUPS
-from store.schema import CONDITIONS
+from store.schema import CONDITIONS, TABLE_ONE_GROUPS
 
 __all__ = ["SAMPLE_TOOL", "sample_metrics", "summarise", "write_sample_results"]
 
@@ -88,7 +87,7 @@ def _timing(methods: Sequence[str]) -> pl.DataFrame:
 def _dataset() -> pl.DataFrame:
     counts = {"seen": (40, 32, 8, 6, 3, 2), "unseen": (10, 0, 10, 8, 4, 2)}
     rows = [{"objects": o, "group": g, "episodes": e, "frames": e * 25}
-            for o, values in counts.items() for g, e in zip(DATASET_GROUPS, values, strict=True)]
+            for o, values in counts.items() for g, e in zip(TABLE_ONE_GROUPS, values, strict=True)]
     return pl.DataFrame(rows, schema_overrides={"episodes": pl.Int64, "frames": pl.Int64})
 
 

@@ -390,3 +390,14 @@ def test_a_file_that_cannot_be_read_is_a_fault_naming_it(synthetic_episode, tmp_
     digest, missing = hash_files([[good], [gone]], 2)
     assert isinstance(digest, str) and len(digest) == 64
     assert isinstance(missing, DataError) and str(missing).startswith(f"{gone}: cannot read")
+
+
+def test_a_dangling_link_fails_that_file_only(synthetic_episode, tmp_path: Path):
+    data = tmp_path / "data"
+    data.mkdir()
+    synthetic_episode(data, GOOD)
+    (data / "dangling.mcap").symlink_to(tmp_path / "moved-away.mcap")
+    report = ingest([data], tmp_path / "store", load_ingest_config(), workers=1)
+    assert report.added == [GOOD] and len(report.failed) == 1
+    assert "cannot read" in report.failed[0].message
+    assert "\n" not in report.failed[0].message

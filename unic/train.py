@@ -41,7 +41,7 @@ import torch.distributed as dist
 import torch.nn.functional as F
 from torch import Tensor
 
-from store.atomic import atomic_file, write_text_atomic
+from store.atomic import write_parquet_atomic, write_text_atomic
 from store.config import to_dict
 from store.errors import CheckpointError, ConfigError
 from store.provenance import provenance
@@ -258,16 +258,13 @@ def _append(path: Path, rows: pl.DataFrame) -> None:
     """Append ``rows`` to the Parquet file ``path`` (rewritten atomically)."""
     table = pl.concat([pl.read_parquet(path), rows], how="vertical_relaxed") \
         if path.is_file() else rows
-    with atomic_file(path) as tmp:
-        table.write_parquet(tmp)
+    write_parquet_atomic(path, table)
 
 
 def _truncate(path: Path, epoch: int) -> None:
     """Drop rows logged after ``epoch`` (an interrupted run that did not checkpoint them)."""
     if path.is_file():
-        table = pl.read_parquet(path).filter(pl.col("epoch") <= epoch)
-        with atomic_file(path) as tmp:
-            table.write_parquet(tmp)
+        write_parquet_atomic(path, pl.read_parquet(path).filter(pl.col("epoch") <= epoch))
 
 
 # ----------------------------------------------------------------------------- one run
@@ -317,8 +314,7 @@ def _train_one(store_path: Path, store: Any, data: FrameSet, val: FrameSet, meth
     losses = pl.read_parquet(folder / "loss.parquet")["loss"].to_list() if world.main else []
     summary = _summary(folder, cfg.val_last_k) if world.main else pl.DataFrame()
     if world.main:
-        with atomic_file(folder / "summary.parquet") as tmp:
-            summary.write_parquet(tmp)
+        write_parquet_atomic(folder / "summary.parquet", summary)
     return RunResult(method, seed, folder, losses, summary)
 
 

@@ -17,16 +17,15 @@ import polars as pl
 import torch
 from torch import Tensor
 
-from store.schema import CONDITIONS, SUBSETS, Condition
+from store.schema import CONDITIONS, OBJECT_SETS, SUBSETS, Condition
 from unic.data import FrameSet, load_frames
 from unic.labels import LabelConfig
 from unic.metrics import METRICS, SUBSET_METRICS, mean_metrics, score_maps, score_points
 from unic.model import MODALITY_NAMES, UNIC
 
-__all__ = ["GRID_SCHEMA", "OBJECT_SETS", "conditions_for", "evaluate_frames", "evaluate_grid",
+__all__ = ["GRID_SCHEMA", "conditions_for", "evaluate_frames", "evaluate_grid",
            "grid_table", "load_validation", "predict"]
 
-OBJECT_SETS = ("seen", "unseen")
 
 GRID_SCHEMA = {"objects": pl.String, "subset": pl.String, "condition": pl.String,
                "metric": pl.String, "value": pl.Float64, "n_frames": pl.Int64}

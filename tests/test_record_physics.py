@@ -5,11 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from ingest.config import IngestConfig
 from record import load_rig_config
 from record.sim.geometry import Body, Part
 from record.sim.objects import GRASPED, Gripper, environment_object, grasped_object
 from record.sim.physics import GRAVITY, PadLoad, TactileParams, marker_field, marker_grid, pad_loads
-from record.sim.rig import EpisodeSpec, plan_episodes, simulate_episode
+from record.sim.rig import CameraPath, EpisodeSpec, _build, plan_episodes, simulate_episode
 from record.sim.scene import TABLE, Placed
 from store.config import merge
 
@@ -279,3 +280,23 @@ def test_object_sets_and_scenario_mix_match_the_paper():
     assert 35_000 <= frames <= 39_000  # Table I: 36,829 frames
     still = sum(s.frames for s in specs if s.scenario in ("hover", "free"))
     assert 0.27 <= still / frames <= 0.38  # Table I: 3,352 of 11,078 validation frames
+
+
+@pytest.mark.parametrize("episode", ["seen-01181", "unseen-00008"])
+def test_a_camera_placed_behind_the_arm_is_placed_again(episode):
+    # Two paper/seed-0 episodes whose first tripod placement looks at the contact from right
+    # behind the gripper: their clouds had nothing inside the ingest's crop box.
+    cfg = load_rig_config("paper")
+    spec = next(s for s in plan_episodes(cfg, 0) if s.episode_id == episode)
+    duration = spec.frames / cfg.timing.rate_hz
+    scen, rng = _build(spec, cfg, duration)
+    first = CameraPath.__new__(CameraPath)
+    first._draw(scen, cfg, spec.moving_camera, rng)
+    assert not first._sees_contact(scen, 0.0)
+    ep = simulate_episode(spec, cfg)
+    cloud = next(m.content for m in ep.messages if m.role == "points")
+    xyz = np.frombuffer(cloud["data"], dtype="<f4").reshape(-1, 3)
+    crop = IngestConfig().crop
+    inside = ((xyz[:, 0] >= crop.x[0]) & (xyz[:, 0] <= crop.x[1]) & (xyz[:, 1] >= crop.y[0])
+              & (xyz[:, 1] <= crop.y[1]) & (xyz[:, 2] >= crop.z[0]) & (xyz[:, 2] <= crop.z[1]))
+    assert inside.sum() > 1024

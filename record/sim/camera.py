@@ -15,7 +15,7 @@ import open3d as o3d
 
 from record.sim.config import CameraConfig
 
-__all__ = ["DepthCamera", "look_at"]
+__all__ = ["DepthCamera", "look_at", "ray_hits"]
 
 FAR = 1e3
 """Stand-in depth (m) of rays that hit nothing, for edge detection."""
@@ -29,6 +29,19 @@ def look_at(eye: np.ndarray, target: np.ndarray) -> np.ndarray:
     right /= np.linalg.norm(right)
     down = np.cross(forward, right)
     return np.stack([right, down, forward], axis=1)
+
+
+def ray_hits(meshes: list[tuple[np.ndarray, np.ndarray]], origin: np.ndarray,
+             dirs: np.ndarray) -> np.ndarray:
+    """Ray parameter of the first hit (N,) of the rays ``origin + t * dirs`` (N, 3) on world
+    ``meshes``; ``inf`` where nothing is hit (``t`` is a distance for unit directions)."""
+    scene = o3d.t.geometry.RaycastingScene(nthreads=1)
+    for verts, tris in meshes:
+        scene.add_triangles(o3d.core.Tensor(verts.astype(np.float32)),
+                            o3d.core.Tensor(tris.astype(np.uint32)))
+    rays = np.concatenate([np.broadcast_to(origin, dirs.shape), dirs], axis=1)
+    hit = scene.cast_rays(o3d.core.Tensor(rays.astype(np.float32)), nthreads=1)
+    return hit["t_hit"].numpy().astype(np.float64)
 
 
 class DepthCamera:
@@ -48,14 +61,8 @@ class DepthCamera:
 
         ``rot`` maps optical axes to world axes, ``pos`` is the camera centre.
         """
-        scene = o3d.t.geometry.RaycastingScene(nthreads=1)
-        for verts, tris in meshes:
-            scene.add_triangles(o3d.core.Tensor(verts.astype(np.float32)),
-                                o3d.core.Tensor(tris.astype(np.uint32)))
         dirs = self.rays.reshape(-1, 3) @ rot.T
-        rays = np.concatenate([np.broadcast_to(pos, dirs.shape), dirs], axis=1)
-        hit = scene.cast_rays(o3d.core.Tensor(rays.astype(np.float32)), nthreads=1)
-        return hit["t_hit"].numpy().reshape(self.cfg.height, self.cfg.width).astype(np.float64)
+        return ray_hits(meshes, pos, dirs).reshape(self.cfg.height, self.cfg.width)
 
     def cloud(self, depth: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         """Apply the sensor model to an exact ``depth`` image; the cloud (N, 3) float32."""

@@ -15,7 +15,7 @@ from scipy.spatial.transform import Rotation
 
 from record.annotation import ContactAnnotation
 from record.contract import STREAMS, EpisodeInfo, stream
-from record.sim.camera import DepthCamera, look_at
+from record.sim.camera import DepthCamera, look_at, ray_hits
 from record.sim.config import SCENARIOS, RigConfig
 from record.sim.contact import BuildError
 from record.sim.objects import GRASPED, Gripper
@@ -30,6 +30,8 @@ __all__ = ["BUILD_ATTEMPTS", "CameraPath", "Episode", "EpisodeSpec", "Message", 
 EPOCH_NS = 1_767_225_600 * 1_000_000_000  # 2026-01-01T00:00:00Z: recordings start here
 BASE_ORIGIN = np.array([-0.45, 0.0, 0.0])
 """Robot base in the world (table) frame; the base frame is the world frame shifted."""
+VIEW_ATTEMPTS = 20
+"""Camera placements drawn before a blocked view is kept (the ingest then reports it)."""
 BUILD_ATTEMPTS = 8
 """Random streams an episode's world is drawn from before its construction counts as failed."""
 
@@ -110,9 +112,25 @@ def plan_episodes(cfg: RigConfig, seed: int) -> list[EpisodeSpec]:
 
 
 class CameraPath:
-    """Where the camera is at time t: a fixed or slowly orbiting viewpoint on the target."""
+    """Where the camera is at time t: a fixed or slowly orbiting viewpoint on the target.
 
-    def __init__(self, scen: Scenario, cfg: RigConfig, moving: bool, rng: np.random.Generator):
+    A tripod placed by a person is never put right behind an obstacle or inside one: a
+    viewpoint whose line of sight to the contact meets the gripper, the table or another object
+    within the first half of its length (at the start or, for an orbiting camera, the end of
+    the episode) is drawn again, up to :data:`VIEW_ATTEMPTS` times. The grasped object may hide
+    its own contact, as it does in real views. The first draw is kept when it is clear, so
+    clear episodes consume the generator as they always did.
+    """
+
+    def __init__(self, scen: Scenario, cfg: RigConfig, moving: bool, rng: np.random.Generator,
+                 duration: float):
+        for _ in range(VIEW_ATTEMPTS):
+            self._draw(scen, cfg, moving, rng)
+            if all(self._sees_contact(scen, t) for t in ((0.0, duration) if moving else (0.0,))):
+                break
+
+    def _draw(self, scen: Scenario, cfg: RigConfig, moving: bool,
+              rng: np.random.Generator) -> None:
         c = cfg.camera
         # The camera looks at the workspace near the contact, not at the contact itself:
         # otherwise "contact = image centre" would be a shortcut no real rig offers.
@@ -124,6 +142,15 @@ class CameraPath:
         speed = np.deg2rad(rng.uniform(*c.orbit_speed_deg)) * rng.choice([-1.0, 1.0])
         self.speed = speed if moving else 0.0
 
+    def _sees_contact(self, scen: Scenario, t: float) -> bool:
+        """Whether the first half of the line of sight to the contact is free at time ``t``."""
+        st = scen.state(t)
+        _, eye = self.pose(t)
+        ray = scen.target - eye
+        reach = np.linalg.norm(ray)
+        meshes = _meshes(scen, st.rot, st.pos, grasped=False)
+        return bool(ray_hits(meshes, eye, (ray / reach)[None])[0] > reach / 2)
+
     def pose(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         """(rotation optical -> world, centre) at time ``t``."""
         az, el = self.azimuth + self.speed * t, self.elevation
@@ -132,13 +159,15 @@ class CameraPath:
         return look_at(eye, self.target), eye
 
 
-def _meshes(scen: Scenario, rot: np.ndarray, pos: np.ndarray) -> list:
-    """World triangle meshes of table, environment, object and gripper for one tool pose."""
+def _meshes(scen: Scenario, rot: np.ndarray, pos: np.ndarray, grasped: bool = True) -> list:
+    """World triangle meshes of table, environment, gripper and (``grasped``) the grasped
+    object for one object pose."""
     g_rot, g_pos = scen.tool_frame(rot, pos)
     out = [(TABLE.to_world(TABLE.body.mesh[0]), TABLE.body.mesh[1])]
     out += [(e.to_world(e.body.mesh[0]), e.body.mesh[1]) for e in scen.env]
-    verts, tris = scen.obj.mesh
-    out.append((verts @ rot.T + pos, tris))
+    if grasped:
+        verts, tris = scen.obj.mesh
+        out.append((verts @ rot.T + pos, tris))
     out += [(p.vertices @ g_rot.T + g_pos, p.triangles) for p in scen.tool_parts()]
     return out
 
@@ -214,7 +243,7 @@ def simulate_episode(spec: EpisodeSpec, cfg: RigConfig) -> Episode:
     period = 1.0 / timing.rate_hz
     duration = spec.frames * period
     scen, rng = _build(spec, cfg, duration)
-    camera = CameraPath(scen, cfg, spec.moving_camera, rng)
+    camera = CameraPath(scen, cfg, spec.moving_camera, rng, duration)
     sensors = SensorModel(scen, cfg, camera, rng)
     start = EPOCH_NS + spec.index * 60_000_000_000 + int(rng.integers(0, 10**9))
     messages: list[Message] = []

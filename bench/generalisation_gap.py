@@ -1,0 +1,83 @@
+"""Train versus validation accuracy of trained runs, per test-time condition.
+
+    python -m bench.generalisation_gap RUNS [--frames 1500] [--seed 0] [--json out.json]
+
+For every method's run of seed ``--seed`` under ``RUNS`` (a ``unic train`` output folder), the
+metric grid of ``unic.validate.evaluate_grid`` on a sample of ``--frames`` train frames (seen
+objects) and on the seen validation frames, under all modalities and with tactile and
+force-torque removed. A model that learned contact geometry scores alike on both; one that
+memorised its training episodes scores far better on train. The frame sample is drawn with a
+fixed seed (0). Not a test: nothing is asserted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+import polars as pl
+
+from bench.common import machine
+from evaluate.runner import find_runs
+from store import open_store
+from store.atomic import write_text_atomic
+from store.config import from_mapping
+from unic.checkpoint import build_model, read_checkpoint
+from unic.data import load_frames
+from unic.labels import LabelConfig
+from unic.validate import evaluate_grid
+
+CONDITIONS = ("all", "no_tactile", "no_wrench", "no_wrench_tactile")
+SHOWN = {"all_contact": "chamfer_mm", "single_contact": "point_mm", "no_contact": "noncontact_mae"}
+
+
+def _sample(frames, n: int):
+    keep = np.random.default_rng(0).permutation(len(frames))[:n]
+    return frames.select(np.sort(keep))
+
+
+def gap(runs: Path, n_frames: int, seed: int) -> pl.DataFrame:
+    """Tidy rows: method, split, subset, condition, metric, value."""
+    found = [r for r in find_runs(runs) if r.seed == seed]
+    store = open_store(found[0].store["path"])
+    labels = from_mapping(LabelConfig, found[0].labels, "run labels")
+    train = _sample(load_frames(store, "train", labels), n_frames)
+    val = load_frames(store, "val", labels)
+    val = val.select(np.flatnonzero(val.objects == "seen"))
+    tables = []
+    for run in found:
+        model = build_model(read_checkpoint(run.folder / "checkpoint.safetensors"))
+        for split, frames in (("train", train), ("val", val)):
+            grid = evaluate_grid(model, frames, CONDITIONS).filter(pl.col("objects") == "seen")
+            tables.append(grid.with_columns(pl.lit(run.method).alias("method"),
+                                            pl.lit(split).alias("split")))
+    rows = pl.concat(tables)
+    shown = pl.any_horizontal(*[(pl.col("subset") == s) & (pl.col("metric") == m)
+                                for s, m in SHOWN.items()])
+    return rows.filter(shown).select("method", "split", "subset", "condition", "metric", "value")
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("runs", type=Path)
+    p.add_argument("--frames", type=int, default=1500, help="train frames to score")
+    p.add_argument("--seed", type=int, default=0, help="which seed's runs")
+    p.add_argument("--json", type=Path, help="also write the rows here")
+    args = p.parse_args()
+    print(machine())
+    rows = gap(args.runs, args.frames, args.seed)
+    with pl.Config(tbl_rows=-1, tbl_cols=-1, float_precision=3):
+        for metric in SHOWN.values():
+            table = (rows.filter(pl.col("metric") == metric)
+                     .pivot(on="condition", index=["method", "split"], values="value")
+                     .sort("method", "split"))
+            if len(table):
+                print(f"\n{metric} (seen objects)\n{table}")
+    if args.json:
+        write_text_atomic(args.json, json.dumps(rows.to_dicts(), indent=1) + "\n")
+
+
+if __name__ == "__main__":
+    main()

@@ -66,13 +66,16 @@ def machine() -> str:
             f"threads, load average {os.getloadavg()[0]:.2f}")
 
 
-def frame(batch: int = 1, seed: int = 0) -> dict[str, torch.Tensor]:
+def frame(batch: int = 1, seed: int = 0,
+          shapes: dict[str, tuple[int, ...]] = SHAPES) -> dict[str, torch.Tensor]:
+    """A random batch of frames of the per-frame ``shapes`` (a trained model's own table)."""
     g = torch.Generator().manual_seed(seed)
     q = torch.randn(batch, 4, generator=g)
-    return {"points": torch.rand(batch, 1024, 3, generator=g) * 0.4 + 0.3,
+    return {"points": torch.rand(batch, *shapes["points"], generator=g) * 0.4 + 0.3,
             "rotation": q / q.norm(dim=1, keepdim=True),
             "wrench": torch.randn(batch, 6, generator=g),
-            "tactile": torch.randn(batch, 2, 7, 9, 2, generator=g) * 0.2,
+            "tactile": torch.randn(batch, *shapes.get("tactile", SHAPES["tactile"]),
+                                   generator=g) * 0.2,
             "present": torch.ones(batch, 4, dtype=torch.bool)}
 
 
@@ -97,11 +100,12 @@ def mean_ms(fn: Callable[[], object], passes: int, warmup: int = 20) -> float:
 
 def variants(model: UNIC, removed: tuple[str, ...], compile_: bool
              ) -> dict[str, Callable[[], object]]:
-    x = frame()
+    shapes = {**SHAPES, **model.shapes}
+    x = frame(shapes=shapes)
     for name in removed:
         x["present"][:, MODALITY_NAMES.index(name)] = False
     args = tuple(x[k] for k in ("points", "rotation", "wrench", "tactile", "present"))
-    concat = UNIC(model.cfg, SHAPES).eval()
+    concat = UNIC(model.cfg, shapes).eval()
     concat.load_state_dict(model.state_dict())
     concat.head.__class__ = ConcatHead
     est = ContactEstimator(model)

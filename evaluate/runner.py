@@ -121,7 +121,8 @@ def _replay_episodes(frames: Any, per_group: int = 1) -> list[str]:
 
 def _write_replays(model: Any, method: str, store: Any, frames: Any, folder: Path,
                    episodes: Sequence[str]) -> list[Path]:
-    from unic.validate import evaluate_frames, predict
+    from unic.metrics import score_maps
+    from unic.validate import predict
 
     if model.cfg.head != "sampling":
         return []  # the end-to-end baseline predicts no affordance map to show
@@ -129,20 +130,18 @@ def _write_replays(model: Any, method: str, store: Any, frames: Any, folder: Pat
     for episode in episodes:
         index = np.flatnonzero(frames.episode_id == episode)
         subset = frames.select(index)
-        per_frame = evaluate_frames(model, subset, ["all"])
         raw = store.frames(episodes=[episode])
         out = predict(model, subset)
+        scores = score_maps(out, subset.inputs["points"], subset.labels, subset.has_contact)
         offsets = raw.contact_offsets
         annotation = [raw.contact_values[offsets[i]:offsets[i + 1]] for i in range(len(raw))]
         wrench = np.where(raw.present["wrench"][:, None], raw.wrench, np.nan)
         tactile = np.where(raw.present["tactile"][:, None, None, None, None], raw.tactile, np.nan)
-        metric_names = [c for c in per_frame.columns if c in ("chamfer_mm", "point_mm",
-                                                              "noncontact_mae")]
         replay = EpisodeReplay(
             episode_id=episode, method=method, time_ns=raw.time_ns, points=raw.points,
             predicted=out.numpy(), truth=subset.labels.numpy(), annotation=annotation,
             wrench=wrench, tactile=tactile,
-            metrics={m: per_frame[m].to_numpy() for m in metric_names})
+            metrics={m: scores[m] for m in ("chamfer_mm", "point_mm", "noncontact_mae")})
         written.append(write_replay(folder / f"{method}-{episode}.rrd", replay))
     return written
 

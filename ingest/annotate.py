@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ingest.episode import EpisodeResult
+from ingest.sync import nearest
 from record.annotation import ContactAnnotation
 from store.errors import DataError
 from store.tables import EpisodeFrames
@@ -53,10 +54,9 @@ def join_annotation(result: EpisodeResult, ann: ContactAnnotation, sidecar: str,
     keys = np.array(sorted(ann.frames), np.int64)
     if len(keys) == 0:
         raise DataError(f"{sidecar}: per-frame annotation has no frames")
-    nearest = np.abs(keys[None, :] - frames.time_ns[:, None]).argmin(axis=1)  # (F,)
-    keep = np.abs(keys[nearest] - frames.time_ns) <= tolerance_ns
+    index, _, keep = nearest(frames.time_ns, keys, tolerance_ns)  # (F,) each
     if not keep.any():
         raise DataError(f"{sidecar}: per-frame annotation matches none of the "
                         f"{len(frames)} clouds of {result.source} by stamp")
-    frames.contact_points = [ann.frames[int(keys[j])].astype(np.float32) for j in nearest]
+    frames.contact_points = [ann.frames[int(keys[j])].astype(np.float32) for j in index]
     return frames.take(keep), int((~keep).sum())

@@ -28,6 +28,7 @@ from ingest.config import IngestConfig
 from ingest.points import crop, frame_rng, sample
 from ingest.reader import Recording, TimedMessage, read_recording
 from ingest.sync import effective_stamps, gaps, nearest, stamp_order
+from record.annotation import recording_stem
 from record.contract import EpisodeInfo
 from store.errors import DataError
 from store.schema import SKEW_STREAMS
@@ -59,7 +60,7 @@ def process_recording(path: str, kind: str, cfg: IngestConfig) -> EpisodeResult:
     """
     rec = read_recording(Path(path), kind, cfg)
     info = _episode_info(rec)
-    episode_id = info.episode_id if info else Path(path).name.removesuffix(".mcap")
+    episode_id = info.episode_id if info else recording_stem(path)
     frames, quality = _cloud_frames(rec, episode_id, cfg)
     grid = _tactile_grid(rec)
     nan = 0

@@ -31,11 +31,6 @@ class Source:
     path: Path
     kind: Literal["mcap", "rosbag2"]
 
-    @property
-    def stem(self) -> str:
-        """File name without ``.mcap``, or the bag folder's name (the fallback episode id)."""
-        return self.path.name.removesuffix(".mcap")
-
     def files(self) -> list[Path]:
         """The files whose bytes make up the recording (a bag: every file in its folder)."""
         if self.kind == "mcap":

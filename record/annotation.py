@@ -20,7 +20,8 @@ from record.contract import ANNOTATION_FORMAT, ANNOTATION_SUFFIX, check_labels, 
 from store.atomic import write_text_atomic
 from store.errors import DataError
 
-__all__ = ["ContactAnnotation", "read_annotation", "sidecar_path", "write_annotation"]
+__all__ = ["ContactAnnotation", "read_annotation", "recording_stem", "sidecar_path",
+           "write_annotation"]
 
 
 @dataclass
@@ -48,11 +49,15 @@ class ContactAnnotation:
         return self.points if self.points is not None else self.frames.get(stamp_ns)
 
 
+def recording_stem(recording: str | Path) -> str:
+    """Name of a recording file ``x.mcap`` or rosbag2 folder ``x/``: ``x`` (the episode id
+    when the recording carries none)."""
+    return Path(recording).name.removesuffix(".mcap")
+
+
 def sidecar_path(recording: str | Path) -> Path:
     """Sidecar of a recording file ``x.mcap`` or rosbag2 folder ``x/``: ``x.contacts.json``."""
-    recording = Path(recording)
-    stem = recording.name.removesuffix(".mcap")
-    return recording.with_name(stem + ANNOTATION_SUFFIX)
+    return Path(recording).with_name(recording_stem(recording) + ANNOTATION_SUFFIX)
 
 
 def write_annotation(path: str | Path, ann: ContactAnnotation) -> None:

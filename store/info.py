@@ -17,9 +17,6 @@ from store.tables import EPISODE_QUALITY
 
 __all__ = ["describe", "episode_quality", "stream_quality", "table_one"]
 
-"""Table I columns, in order; the subsets are of the validation split."""
-
-
 def table_one(store: Store) -> pl.DataFrame:
     """Tidy Table I: ``objects`` (seen/unseen), ``group`` (``TABLE_ONE_GROUPS``),
     ``episodes``, ``frames`` (the ``dataset.parquet`` layout of the evaluation results)."""

@@ -9,7 +9,7 @@ piece without nulls (otherwise one copy, with missing values set to zero).
 from __future__ import annotations
 
 import json
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
@@ -24,7 +24,7 @@ from store.schema import FORMAT, MODALITIES, SKEW_STREAMS, SUBSETS
 from store.tables import frames_schema
 from store.writer import CURRENT
 
-__all__ = ["FrameArrays", "Store", "frame_arrays_from_table", "open_store", "read_row_groups"]
+__all__ = ["FrameArrays", "Store", "chunk_tables", "frame_arrays_from_table", "open_store"]
 
 META_KEYS = ("format", "version", "modalities", "normalization", "sources", "ingest")
 """Top-level keys of ``dataset.json`` that readers of a version rely on."""
@@ -128,9 +128,7 @@ class Store:
                episodes: Sequence[str] | None = None) -> FrameArrays:
         """Frames of the episodes matching every given filter, in store order."""
         rows = self.select_episodes(split, object_set, subset, episodes)
-        tables = []
-        for (chunk,), part in rows.group_by("chunk", maintain_order=True):
-            tables.append(read_row_groups(self.path / str(chunk), part["row_group"].to_list()))
+        tables = list(chunk_tables(self.path, rows))
         if tables:
             table = pa.concat_tables(tables)
         else:
@@ -165,7 +163,14 @@ def _check_meta(path: Path, meta: Any) -> int:
                         f"{exc})") from None
 
 
-def read_row_groups(path: Path, groups: list[int]) -> pa.Table:
+def chunk_tables(folder: Path, episodes: pl.DataFrame) -> Iterator[pa.Table]:
+    """The frames of ``episodes`` (rows of ``episodes.parquet``), one table per chunk file of
+    the version ``folder``, in row order."""
+    for (chunk,), part in episodes.group_by("chunk", maintain_order=True):
+        yield _read_row_groups(folder / str(chunk), part["row_group"].to_list())
+
+
+def _read_row_groups(path: Path, groups: list[int]) -> pa.Table:
     """Row groups ``groups`` of the frames file ``path``; a missing or damaged file is a
     :class:`DataError` naming it."""
     try:

@@ -62,7 +62,8 @@ SUBSETS = ("all_contact", "single_contact", "no_contact")
 """Table I subsets: any contact; object-on-table contact only (point, line or patch); none."""
 
 TABLE_ONE_GROUPS = ("all", "train", "valid", *SUBSETS)
-"""Table I columns per object set (:data:`OBJECT_SETS`, the recording contract's)."""
+"""Table I columns per object set (:data:`OBJECT_SETS`, the recording contract's), in order;
+the subsets count the validation split."""
 
 
 @dataclass(frozen=True)

@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 import polars as pl
 
-from store.reader import frame_arrays_from_table, read_row_groups
+from store.reader import chunk_tables, frame_arrays_from_table
 from store.schema import MODALITIES
 
 __all__ = ["MIN_STD", "Moments", "train_normalization"]
@@ -69,8 +69,7 @@ def train_normalization(folder: Path, episodes: pl.DataFrame,
     moments = {"points": Moments.empty(3), "rotation": Moments.empty(shapes["rotation"][0]),
                "wrench": Moments.empty(shapes["wrench"][0]), "tactile": Moments.empty(2)}
     train = episodes.filter(pl.col("split") == "train")
-    for (chunk,), part in train.group_by("chunk", maintain_order=True):
-        table = read_row_groups(folder / str(chunk), part["row_group"].to_list())
+    for table in chunk_tables(folder, train):
         f = frame_arrays_from_table(table, shapes)
         moments["points"].add(f.points.reshape(-1, 3))  # (F * M, 3)
         moments["rotation"].add(f.rotation[f.present["rotation"]])

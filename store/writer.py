@@ -134,9 +134,7 @@ class VersionWriter:
 
     def abort(self) -> None:
         """Drop the temporary folder."""
-        if self._writer is not None:
-            self._writer.close()
-            self._writer = None
+        self.close_chunk()
         shutil.rmtree(self.tmp, ignore_errors=True)
 
     def close_chunk(self) -> None:
@@ -156,11 +154,12 @@ def _remove_leftovers(versions: Path) -> None:
 
 
 def _fsync_tree(folder: Path) -> None:
-    for p in folder.rglob("*"):
+    entries = list(folder.rglob("*"))
+    for p in entries:
         if p.is_file():
             with p.open("rb") as fh:
                 os.fsync(fh.fileno())
-    for d in [folder, *(p for p in folder.rglob("*") if p.is_dir())]:
+    for d in [folder, *(p for p in entries if p.is_dir())]:
         _fsync_dir(d)
 
 

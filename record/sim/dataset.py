@@ -64,6 +64,11 @@ def _complete(spec: EpisodeSpec, out: Path) -> bool:
     return path.is_file() and sidecar_path(path).is_file()
 
 
+def _bytes(out: Path, specs: list[EpisodeSpec]) -> int:
+    """Size of the recording's MCAP files."""
+    return sum((out / f"{s.episode_id}.mcap").stat().st_size for s in specs)
+
+
 def _prepare(out: Path, manifest: dict, overwrite: bool, reuse: bool) -> bool:
     """Refuse a folder we would clobber; clean our own leftovers; resume a matching run.
 
@@ -136,8 +141,7 @@ def record_dataset(cfg: RigConfig, out: str | Path, seed: int, preset: str | Non
                 "seed": seed, "config": to_dict(cfg), "provenance": provenance()}
     specs = plan_episodes(cfg, seed)
     if _prepare(out, manifest, overwrite, reuse):
-        size = sum((out / f"{s.episode_id}.mcap").stat().st_size for s in specs)
-        return RecordSummary(out, len(specs), 0, 0, size, 0.0)
+        return RecordSummary(out, len(specs), 0, 0, _bytes(out, specs), 0.0)
     out.mkdir(parents=True, exist_ok=True)
     manifest["episodes"] = len(specs)
     write_text_atomic(out / MANIFEST, json.dumps(manifest, indent=1) + "\n")
@@ -151,7 +155,7 @@ def record_dataset(cfg: RigConfig, out: str | Path, seed: int, preset: str | Non
         frames += episode_frames
         if progress:
             progress(len(specs) - len(todo) + done, len(specs), frames)
-    total_bytes = sum((out / f"{s.episode_id}.mcap").stat().st_size for s in specs)
+    total_bytes = _bytes(out, specs)
     manifest.update(status="complete", bytes=total_bytes)
     write_text_atomic(out / MANIFEST, json.dumps(manifest, indent=1) + "\n")
     return RecordSummary(out, len(specs), len(todo), frames, total_bytes,

@@ -10,7 +10,7 @@ Public API (imported lazily: ``import unic`` and ``unic --help`` load neither to
 
 Modules: ``unic.model`` (the network), ``unic.config`` (protocols and the four methods),
 ``unic.labels``, ``unic.metrics`` (shared with ``evaluate``), ``unic.data``, ``unic.validate``
-(the metric grid), ``unic.train`` (the loop; ``python -m unic.train`` for torchrun),
+(the metric grid), ``unic.train`` (the loop; ``torchrun -m unic train`` for data parallel),
 ``unic.checkpoint``, ``unic.infer``. Decisions: docs/model.md and docs/training.md.
 """
 

@@ -195,7 +195,7 @@ def evaluate(
     with _progress("evaluate", "") as update:
         folder = evaluate_runs(runs, out, store, timing_passes=passes,
                                replay_methods=replay or ["unic"], device=device,
-                               progress=lambda d, t, what: update(d, t, what))
+                               progress=update)
     _echo(f"results in {folder}; replays in {folder / 'replays'}")
 
 
@@ -274,7 +274,7 @@ def demo(
     console.rule("4/5 evaluate")
     with _progress("evaluate") as update:
         evaluate_runs(folders["runs"], folders["results"],
-                      progress=lambda d, t, what: update(d, t, what))
+                      progress=update)
     console.rule("5/5 report")
     written = render_report(folders["results"], folders["report"])
     replays = sorted((folders["results"] / "replays").glob("*.rrd"))

@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from configs import load_layered
-from store.config import from_mapping, to_dict
+from store.config import merge
 from store.errors import ConfigError
 from unic.labels import LabelConfig
 from unic.model import ModelConfig
@@ -116,7 +116,7 @@ def method_model(cfg: TrainConfig, method: str) -> ModelConfig:
 def resolve(cfg: TrainConfig, method: str) -> TrainConfig:
     """The protocol as one method trains under it: method overrides and ``debug`` applied."""
     resolved = dataclasses.replace(cfg, model=method_model(cfg, method))
-    return from_mapping(TrainConfig, {**to_dict(resolved), **DEBUG}) if cfg.debug else resolved
+    return merge(resolved, DEBUG, "debug") if cfg.debug else resolved
 
 
 def parse_overrides(items: list[str]) -> dict[str, Any]:

@@ -29,6 +29,7 @@ from torch import Tensor
 
 from store.errors import DataError
 from unic.checkpoint import Checkpoint, build_model, read_checkpoint
+from unic.data import INPUTS
 from unic.model import MODALITY_NAMES, UNIC
 
 __all__ = ["ContactEstimator", "InputError", "Prediction", "Skipping"]
@@ -115,7 +116,7 @@ class ContactEstimator:
     # ------------------------------------------------------------------ internals
 
     def _forward(self, inputs: dict[str, Tensor], skip: tuple[str, ...]) -> Tensor:
-        args = tuple(inputs[k] for k in ("points", "rotation", "wrench", "tactile", "present"))
+        args = tuple(inputs[k] for k in INPUTS)
         if not self.fast:
             return self.model(*args, skip=skip)
         if skip not in self._traced:

@@ -46,7 +46,7 @@ from store.config import to_dict
 from store.errors import CheckpointError, ConfigError
 from store.provenance import provenance
 from unic.checkpoint import CHECKPOINT, config_diff, load_state, read_checkpoint, write_checkpoint
-from unic.config import METHODS, AugmentConfig, TrainConfig, resolve
+from unic.config import AugmentConfig, TrainConfig, method_model, resolve
 from unic.data import FrameSet, load_frames
 from unic.model import UNIC
 from unic.validate import evaluate_grid, grid_table, load_validation
@@ -376,9 +376,8 @@ def train_runs(store: str | Path | Any, methods: Sequence[str], seeds: Sequence[
     called after every epoch's checkpoint. Under torchrun every process calls this; only
     rank 0 returns results.
     """
-    unknown = [m for m in methods if m not in METHODS]
-    if unknown:
-        raise ConfigError(f"unknown method {unknown[0]!r} (methods: {', '.join(METHODS)})")
+    for method in methods:
+        method_model(config, method)  # an unknown method fails before any data is loaded
     device = resolve_device(config.device)
     world = _Dist.from_env(device)
     if config.threads:

@@ -1,10 +1,10 @@
 """Evaluate a model on the validation frames: object sets x subsets x test-time conditions.
 
-Training validates with :func:`evaluate_grid`; ``unic evaluate`` reuses it and
-:func:`evaluate_frames` (per-frame values, for replays). A condition removes modalities from
-every frame (their tokens become the mask token, on top of what the store marks missing); a
-condition that removes nothing the model uses is skipped (the visual baseline has no tactile or
-force-torque to remove: the paper's "-").
+Training validates with :func:`evaluate_grid` and ``unic evaluate`` reuses it;
+:func:`evaluate_frames` gives the same metrics per frame, :func:`predict` the raw maps. A
+condition removes modalities from every frame (their tokens become the mask token, on top of
+what the store marks missing); a condition that removes nothing the model uses is skipped (the
+visual baseline has no tactile or force-torque to remove: the paper's "-").
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ from store.schema import CONDITIONS, OBJECT_SETS, SUBSETS, Condition
 from unic.data import FrameSet, load_frames
 from unic.labels import LabelConfig
 from unic.metrics import METRICS, SUBSET_METRICS, mean_metrics, score_maps, score_points
-from unic.model import MODALITY_NAMES, UNIC
+from unic.model import UNIC
 
 __all__ = ["GRID_SCHEMA", "conditions_for", "evaluate_frames", "evaluate_grid",
            "grid_table", "load_validation", "predict"]
@@ -63,11 +63,8 @@ def predict(model: UNIC, frames: FrameSet, condition: Condition = CONDITIONS[0],
     outputs = []
     for start in range(0, len(frames), batch_size):
         batch = frames.batch(torch.arange(start, min(start + batch_size, len(frames))), device)
-        present = batch["present"].clone()
-        for name in skip:
-            present[:, MODALITY_NAMES.index(name)] = False
         outputs.append(model(batch["points"], batch["rotation"], batch["wrench"],
-                             batch["tactile"], present, skip=skip).float().cpu())
+                             batch["tactile"], batch["present"], skip=skip).float().cpu())
     model.train(was_training)
     return torch.cat(outputs)
 

@@ -48,7 +48,7 @@ def gap(runs: Path, n_frames: int, seed: int) -> pl.DataFrame:
     val = val.select(np.flatnonzero(val.objects == "seen"))
     tables = []
     for run in found:
-        model = build_model(read_checkpoint(run.folder / "checkpoint.safetensors"))
+        model = build_model(read_checkpoint(run.folder))
         for split, frames in (("train", train), ("val", val)):
             grid = evaluate_grid(model, frames, CONDITIONS).filter(pl.col("objects") == "seen")
             tables.append(grid.with_columns(pl.lit(run.method).alias("method"),

@@ -146,6 +146,12 @@ def _write_replays(model: Any, method: str, store: Any, frames: Any, folder: Pat
     return written
 
 
+def _protocol(run: Run) -> dict[str, int]:
+    """A run's protocol in the results contract's names."""
+    return {"epochs": run.protocol["epochs"], "val_every": run.protocol["val_every"],
+            "last_k": run.protocol["val_last_k"]}
+
+
 def _complete_frame(frames: Any) -> dict[str, np.ndarray]:
     """The first validation frame with every modality present: the one inference is timed on."""
     complete = np.flatnonzero(frames.inputs["present"].all(1).numpy())
@@ -189,7 +195,7 @@ def evaluate_runs(runs: str | Path, out: str | Path, store_path: str | Path | No
     for i, run in enumerate(found):
         if progress:
             progress(i, len(found), f"{run.method} seed {run.seed}")
-        model = build_model(read_checkpoint(run.folder / "checkpoint.safetensors")).to(torch_device)
+        model = build_model(read_checkpoint(run.folder)).to(torch_device)
         tables.append(_tagged(pl.read_parquet(run.folder / "summary.parquet"), run,
                               "validation"))
         tables.append(_tagged(evaluate_grid(model, val), run, "final"))
@@ -208,18 +214,12 @@ def evaluate_runs(runs: str | Path, out: str | Path, store_path: str | Path | No
     write_parquet_atomic(out / "summary.parquet", summarise(metrics))
     write_parquet_atomic(out / "timing.parquet", pl.concat(timings))
     write_parquet_atomic(out / "dataset.parquet", table_one(store))
-    seeds = sorted({r.seed for r in found})
-    first = found[0]
+    stored = {"path": str(store.path), "version": store.version}
     evaluation = {
-        "protocol": {"epochs": first.protocol["epochs"], "val_every": first.protocol["val_every"],
-                     "last_k": first.protocol["val_last_k"], "seeds": seeds},
-        "store": {"path": str(store.path), "version": store.version},
+        "protocol": {**_protocol(found[0]), "seeds": sorted({r.seed for r in found})},
+        "store": stored,
         "runs": [{"method": r.method, "seed": r.seed, "folder": str(r.folder),
-                  "protocol": {"epochs": r.protocol["epochs"],
-                               "val_every": r.protocol["val_every"],
-                               "last_k": r.protocol["val_last_k"]},
-                  "store": {"path": str(store.path), "version": store.version}}
-                 for r in found],
+                  "protocol": _protocol(r), "store": stored} for r in found],
         "subsets": list(SUBSETS),
         "replays": [p.name for p in replays],
         "provenance": provenance(),

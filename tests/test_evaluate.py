@@ -71,7 +71,7 @@ def test_validation_rows_are_the_mean_of_each_runs_last_validations(runs, result
 
 def test_final_rows_equal_the_checkpoints_grid(runs, results, tiny_store):
     run = next(r for r in find_runs(runs) if r.method == "unic_nomask" and r.seed == 1)
-    model = build_model(read_checkpoint(run.folder / "checkpoint.safetensors"))
+    model = build_model(read_checkpoint(run.folder))
     grid = evaluate_grid(model, load_validation(open_store(tiny_store),
                                                 load_train_config("tiny").labels))
     final = pl.read_parquet(results / "metrics.parquet").filter(
@@ -168,7 +168,7 @@ def test_a_store_of_another_version_is_refused(runs, tiny_store, tmp_path, synth
 
 def test_conditions_follow_the_methods_inputs(runs):
     for run in find_runs(runs):
-        model = build_model(read_checkpoint(run.folder / "checkpoint.safetensors"))
+        model = build_model(read_checkpoint(run.folder))
         names = {c.name for c in conditions_for(model)}
         assert names == ({"all", "no_rotation"} if run.method == "visual" else
                          {"all", "no_rotation", "no_tactile", "no_wrench", "no_wrench_tactile"})

@@ -20,14 +20,11 @@ import numpy as np
 import polars as pl
 
 from bench.common import machine
-from evaluate.runner import find_runs
-from store import open_store
+from evaluate.runner import find_runs, open_runs_store
 from store.atomic import write_text_atomic
-from store.config import from_mapping
 from unic.checkpoint import build_model, read_checkpoint
 from unic.data import load_frames
-from unic.labels import LabelConfig
-from unic.validate import evaluate_grid
+from unic.validate import evaluate_grid, load_validation
 
 CONDITIONS = ("all", "no_tactile", "no_wrench", "no_wrench_tactile")
 SHOWN = {"all_contact": "chamfer_mm", "single_contact": "point_mm", "no_contact": "noncontact_mae"}
@@ -41,10 +38,9 @@ def _sample(frames, n: int):
 def gap(runs: Path, n_frames: int, seed: int) -> pl.DataFrame:
     """Tidy rows: method, split, subset, condition, metric, value."""
     found = [r for r in find_runs(runs) if r.seed == seed]
-    store = open_store(found[0].store["path"])
-    labels = from_mapping(LabelConfig, found[0].labels, "run labels")
+    store, labels = open_runs_store(found)
     train = _sample(load_frames(store, "train", labels), n_frames)
-    val = load_frames(store, "val", labels)
+    val = load_validation(store, labels)
     val = val.select(np.flatnonzero(val.objects == "seen"))
     tables = []
     for run in found:

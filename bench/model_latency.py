@@ -111,7 +111,7 @@ def variants(model: UNIC, removed: tuple[str, ...], compile_: bool
     est = ContactEstimator(model)
     given = {k: None if k in removed else x[k][0].numpy()
              for k in ("rotation", "wrench", "tactile")}
-    fast = est._trace(args, removed)  # the estimator's fast module, built once here
+    fast = est._trace(args, removed)  # the module the estimator's fast path runs
 
     def no_grad(f: Callable[[], object]) -> Callable[[], object]:
         def run() -> object:
@@ -127,8 +127,7 @@ def variants(model: UNIC, removed: tuple[str, ...], compile_: bool
 
     with warnings.catch_warnings(), torch.no_grad():
         warnings.simplefilter("ignore")
-        optimized = torch.jit.optimize_for_inference(torch.jit.freeze(torch.jit.trace(
-            Skipping(model, removed).eval(), args, check_trace=False)))
+        optimized = torch.jit.optimize_for_inference(est._trace(args, removed))
     out = {
         "eager": no_grad(lambda: model(*args)),
         "inference_mode": inference(lambda: model(*args)),

@@ -14,7 +14,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import polars as pl
@@ -26,7 +26,12 @@ from store.errors import ConfigError, DataError
 from store.provenance import provenance
 from store.schema import OBJECT_SETS, SUBSETS
 
-__all__ = ["METRICS_SCHEMA", "Run", "evaluate_runs", "find_runs", "summarise"]
+if TYPE_CHECKING:
+    from store.reader import Store
+    from unic.labels import LabelConfig
+
+__all__ = ["METRICS_SCHEMA", "Run", "evaluate_runs", "find_runs", "open_runs_store",
+           "summarise"]
 
 METRICS_SCHEMA = {"method": pl.String, "seed": pl.Int64, "objects": pl.String,
                   "subset": pl.String, "condition": pl.String, "metric": pl.String,
@@ -87,6 +92,22 @@ def find_runs(runs: str | Path) -> list[Run]:
                 raise DataError(f"{runs}: mixed runs: {run.folder} has {what} "
                                 f"{getattr(run, what)}, {first.folder} has {getattr(first, what)}")
     return found
+
+
+def open_runs_store(found: Sequence[Run], store_path: str | Path | None = None
+                    ) -> tuple[Store, LabelConfig]:
+    """The store the runs of :func:`find_runs` were trained on (or ``store_path``, which must
+    be that version) and the labels they were trained with."""
+    from store import open_store
+    from store.config import from_mapping
+    from unic.labels import LabelConfig
+
+    trained_on = found[0].store
+    store = open_store(store_path or trained_on["path"])
+    if store.version != trained_on["version"]:
+        raise DataError(f"{store.path}: store version {store.version}, but the runs were "
+                        f"trained on version {trained_on['version']} of {trained_on['path']}")
+    return store, from_mapping(LabelConfig, found[0].labels, "run labels")
 
 
 def summarise(metrics: pl.DataFrame) -> pl.DataFrame:
@@ -169,11 +190,9 @@ def evaluate_runs(runs: str | Path, out: str | Path, store_path: str | Path | No
     ``store_path`` defaults to the store the runs were trained on (it must be that version).
     ``progress(done, total, what)`` is called as runs are evaluated.
     """
-    from store import open_store, table_one
-    from store.config import from_mapping
+    from store import table_one
     from unic.checkpoint import build_model, read_checkpoint
     from unic.infer import ContactEstimator
-    from unic.labels import LabelConfig
     from unic.train import resolve_device
     from unic.validate import evaluate_grid, load_validation
 
@@ -181,12 +200,7 @@ def evaluate_runs(runs: str | Path, out: str | Path, store_path: str | Path | No
         raise ConfigError(f"timing passes must be at least 1, got {timing_passes}")
     torch_device = resolve_device(device)
     found = find_runs(runs)
-    trained_on = found[0].store
-    store = open_store(store_path or trained_on["path"])
-    if store.version != trained_on["version"]:
-        raise DataError(f"{store.path}: store version {store.version}, but the runs were "
-                        f"trained on version {trained_on['version']} of {trained_on['path']}")
-    labels = from_mapping(LabelConfig, found[0].labels, "run labels")
+    store, labels = open_runs_store(found, store_path)
     val = load_validation(store, labels)
     out = Path(out)
     (out / "replays").mkdir(parents=True, exist_ok=True)

@@ -44,11 +44,11 @@ def time_conditions(estimator: ContactEstimator, frame: dict[str, np.ndarray], m
 
     ``frame`` maps modality names to single-frame arrays (``points`` (M, 3), ...).
     """
-    device = estimator.device
+    device, name = estimator.device, device_name(estimator.device)
+    inputs = {m.name: frame[m.name] for m in MODALITIES}
     rows = []
     for cond in conditions_for(estimator.model):
         missing = tuple(cond.removed)
-        inputs = {m.name: frame[m.name] for m in MODALITIES}
         for _ in range(WARMUP):  # traces the fast path for this set of missing modalities
             estimator.predict(**inputs, missing=missing)
         times = []
@@ -59,6 +59,6 @@ def time_conditions(estimator: ContactEstimator, frame: dict[str, np.ndarray], m
             _sync(device)
             times.append(time.perf_counter() - start)
         ms = np.array(times) * 1e3
-        rows.append((method, cond.name, device_name(device), torch.get_num_threads(),
+        rows.append((method, cond.name, name, torch.get_num_threads(),
                      len(frame["points"]), passes, float(ms.mean()), float(ms.std())))
     return pl.DataFrame(rows, schema=TIMING_SCHEMA, orient="row")

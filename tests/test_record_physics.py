@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from ingest.config import IngestConfig
+from ingest.points import crop
 from record import load_rig_config
 from record.sim.geometry import Body, Part
 from record.sim.objects import GRASPED, Gripper, environment_object, grasped_object
@@ -296,7 +297,4 @@ def test_a_camera_placed_behind_the_arm_is_placed_again(episode):
     ep = simulate_episode(spec, cfg)
     cloud = next(m.content for m in ep.messages if m.role == "points")
     xyz = np.frombuffer(cloud["data"], dtype="<f4").reshape(-1, 3)
-    crop = IngestConfig().crop
-    inside = ((xyz[:, 0] >= crop.x[0]) & (xyz[:, 0] <= crop.x[1]) & (xyz[:, 1] >= crop.y[0])
-              & (xyz[:, 1] <= crop.y[1]) & (xyz[:, 2] >= crop.z[0]) & (xyz[:, 2] <= crop.z[1]))
-    assert inside.sum() > 1024
+    assert len(crop(tuple(xyz.T), IngestConfig().crop)) > 1024

@@ -19,7 +19,6 @@ from store.schema import SUBSETS
 from unic.checkpoint import CHECKPOINT
 from unic.config import METHODS, load_train_config, parse_overrides, resolve
 from unic.infer import ContactEstimator
-from unic.labels import LabelConfig
 from unic.train import EpochEvent, resolve_device, run_dir, train_runs
 from unic.validate import evaluate_frames, evaluate_grid, load_validation
 
@@ -67,7 +66,7 @@ def test_baselines_get_their_own_metric_grid(runs):
 def test_validation_grid_and_frames_agree(runs, tiny_store):
     out, _ = runs
     est = ContactEstimator.load(run_dir(out, "unic", 0))
-    val = load_validation(open_store(tiny_store), LabelConfig(**TINY_LABELS))
+    val = load_validation(open_store(tiny_store), TINY.labels)
     grid = evaluate_grid(est.model, val)
     frames = evaluate_frames(est.model, val)
     assert len(frames) == 5 * len(val)
@@ -78,10 +77,7 @@ def test_validation_grid_and_frames_agree(runs, tiny_store):
     assert row["n_frames"][0] == len(picked)
     assert row["value"][0] == pytest.approx(picked.mean(), rel=1e-5)
     assert grid.equals(evaluate_grid(est.model, open_store(tiny_store),
-                                     labels=LabelConfig(**TINY_LABELS)))
-
-
-TINY_LABELS = {"sigma_mm": TINY.labels.sigma_mm, "scale": TINY.labels.scale}
+                                     labels=TINY.labels))
 
 
 def test_resume_gives_the_uninterrupted_result(tiny_store, tmp_path):

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from store.schema import CONDITIONS, OBJECT_SETS, SUBSETS, Condition
+from store.schema import CONDITIONS, METRIC_NAMES, OBJECT_SETS, SUBSETS, Condition
 
 __all__ = [
     "CONDITION_NAMES",
@@ -78,7 +78,7 @@ METRICS: tuple[MetricSpec, ...] = (
                "Miss rate (%): share of contact frames with an empty predicted patch, "
                "all contact subset", "Miss rate (%)", "%", 1, scale=100.0),
 )
-METRIC_NAMES: tuple[str, ...] = tuple(m.name for m in METRICS)
+assert tuple(m.name for m in METRICS) == METRIC_NAMES  # one spec per metric, in order
 assert all(m.subset in SUBSETS for m in METRICS)
 
 # The visual baseline has no force-torque or tactile input, so removing them changes nothing:

@@ -14,6 +14,7 @@ from record.contract import OBJECT_SETS
 __all__ = [
     "CONDITIONS",
     "FORMAT",
+    "METRIC_NAMES",
     "MODALITIES",
     "NUM_POINTS",
     "OBJECT_SETS",
@@ -60,6 +61,9 @@ SPLITS = ("train", "val")
 
 SUBSETS = ("all_contact", "single_contact", "no_contact")
 """Table I subsets: any contact; object-on-table contact only (point, line or patch); none."""
+
+METRIC_NAMES = ("chamfer_mm", "point_mm", "noncontact_mae", "miss_rate")
+"""Metric names, as they appear in every results table (``unic.metrics`` computes them)."""
 
 TABLE_ONE_GROUPS = ("all", "train", "valid", *SUBSETS)
 """Table I columns per object set (:data:`OBJECT_SETS`, the recording contract's), in order;

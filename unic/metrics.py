@@ -27,11 +27,13 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from store.schema import METRIC_NAMES
+
 __all__ = ["METRICS", "SUBSET_METRICS", "chamfer_and_point", "mean_metrics", "score_maps",
            "score_points"]
 
-METRICS = ("chamfer_mm", "point_mm", "noncontact_mae", "miss_rate")
-"""Metric names, as they appear in every results table."""
+METRICS = METRIC_NAMES
+"""Metric names, as they appear in every results table (``store.schema.METRIC_NAMES``)."""
 
 SUBSET_METRICS: dict[str, tuple[str, ...]] = {
     "all_contact": ("chamfer_mm", "miss_rate"),

@@ -41,13 +41,16 @@ import torch
 import torch.nn.functional as F
 
 from bench.common import machine as common_machine
+from record.contract import TACTILE_GRID
 from store.atomic import write_text_atomic
-from store.schema import CONDITIONS
+from store.schema import CONDITIONS, NUM_POINTS
+from store.tables import modality_shapes
 from unic.config import METHODS, TrainConfig, method_model
 from unic.infer import ContactEstimator, Skipping
 from unic.model import MODALITY_NAMES, UNIC, ModelConfig, SamplingHead
+from unic.train import make_optimizer, train_step
 
-SHAPES = {"points": (1024, 3), "rotation": (4,), "wrench": (6,), "tactile": (2, 7, 9, 2)}
+SHAPES = modality_shapes(NUM_POINTS, TACTILE_GRID)
 SWEEP = {
     "w32-t4": {"width": 32, "tokens": 4, "tactile_width": 16, "pointnet": (32, 64),
                "head_hidden": (32, 32), "state_hidden": 32},
@@ -166,27 +169,19 @@ def latency(model: UNIC, passes: int, rounds: int, compile_: bool) -> list[dict]
 
 
 def train_speed(cfg: ModelConfig, batch: int, steps: int, rounds: int = 3) -> float:
-    """Training frames/s (fastest of ``rounds`` windows of ``steps`` steps): forward, MSE or
-    Chamfer loss, backward, AdamW step."""
+    """Training frames/s (fastest of ``rounds`` windows of ``steps`` steps) of training's own
+    step (``unic.train.train_step``: augmentation, loss, backward, clipping, AdamW) with the
+    default training config, on random frames."""
     torch.manual_seed(0)
+    train = TrainConfig()
     model = UNIC(cfg, SHAPES).train()
-    opt = torch.optim.AdamW(model.parameters(), lr=1e-3)
-    x = frame(batch)
-    labels = torch.rand(batch, 1024) * 2 - 1
-    targets = torch.rand(batch, cfg.regression_points, 3)
-    g = torch.Generator().manual_seed(0)
+    optimizer = make_optimizer(model, train)
+    data = {**frame(batch), "labels": torch.rand(batch, NUM_POINTS) * 2 - 1,
+            "targets": torch.rand(batch, cfg.regression_points, 3) * 0.4 + 0.3}
+    masking, moving = torch.Generator().manual_seed(0), torch.Generator().manual_seed(1)
 
-    def step() -> None:
-        out = model(x["points"], x["rotation"], x["wrench"], x["tactile"], x["present"],
-                    generator=g)
-        if cfg.head == "sampling":
-            loss = F.mse_loss(out, labels)
-        else:
-            d = torch.cdist(out, targets).square()
-            loss = d.amin(2).mean() + d.amin(1).mean()
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
+    def step() -> None:  # train_step replaces the moved clouds in its (shallow) copy
+        train_step(model, dict(data), train, optimizer, masking, moving)
 
     for _ in range(3):
         step()

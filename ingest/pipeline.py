@@ -43,7 +43,13 @@ from store.reader import Store, open_store
 from store.schema import FORMAT, MODALITIES, SCHEMA_VERSION, SPLITS
 from store.splits import assign_splits, subset_flags
 from store.stats import train_normalization
-from store.tables import EPISODE_QUALITY, EpisodeFrames, episodes_schema, frames_schema
+from store.tables import (
+    EPISODE_QUALITY,
+    EpisodeFrames,
+    episodes_schema,
+    frames_schema,
+    modality_shapes,
+)
 from store.writer import CURRENT, VERSIONS, VersionWriter, version_dirs, write_lock
 
 __all__ = ["Progress", "ingest"]
@@ -417,8 +423,7 @@ class _Run:
     def _meta(self, episodes: pl.DataFrame, writer: VersionWriter) -> dict[str, Any]:
         cfg = self.cfg
         assert self.grid is not None
-        shapes = {"points": (cfg.sampling.points, 3), "rotation": (4,), "wrench": (6,),
-                  "tactile": (2, *self.grid, 2)}
+        shapes = modality_shapes(cfg.sampling.points, self.grid)
         kept = set(episodes["episode_id"])
         sources = {s["episode_id"]: s for s in (self.previous.meta["sources"] if self.previous
                                                 else []) if s["episode_id"] in kept}

@@ -15,7 +15,7 @@ import pyarrow as pa
 from store.schema import SKEW_STREAMS
 
 __all__ = ["EPISODE_QUALITY", "EpisodeFrames", "episodes_schema", "fixed_type",
-           "frames_schema", "point_lists", "stream_shapes"]
+           "frames_schema", "modality_shapes", "point_lists", "stream_shapes"]
 
 EPISODE_QUALITY = ("dropped_frames", "unannotated_frames", "nan_repaired", "out_of_order",
                    "resampled_frames", *(f"missing_{c}" for c in SKEW_STREAMS))
@@ -37,6 +37,13 @@ def stream_shapes(tactile_grid: tuple[int, int]) -> dict[str, tuple[int, ...]]:
     h, w = tactile_grid
     return {"rotation": (4,), "wrench": (6,), "tactile_left": (h, w, 2),
             "tactile_right": (h, w, 2)}
+
+
+def modality_shapes(points: int, tactile_grid: tuple[int, int]) -> dict[str, tuple[int, ...]]:
+    """Per-frame shape of each modality as the model takes it (both tactile pads stacked), as
+    the store's ``meta.json`` records it."""
+    return {"points": (points, 3), "rotation": (4,), "wrench": (6,),
+            "tactile": (2, *tactile_grid, 2)}
 
 
 def frames_schema(points: int, tactile_grid: tuple[int, int]) -> pa.Schema:

@@ -5,10 +5,13 @@ from __future__ import annotations
 import pytest
 import torch
 
+from record.contract import TACTILE_GRID
+from store.schema import NUM_POINTS
+from store.tables import modality_shapes
 from unic.config import METHODS, TrainConfig, method_model
 from unic.model import MODALITY_NAMES, UNIC, ModelConfig, group_points
 
-SHAPES = {"points": (1024, 3), "rotation": (4,), "wrench": (6,), "tactile": (2, 7, 9, 2)}
+SHAPES = modality_shapes(NUM_POINTS, TACTILE_GRID)
 SMALL = ModelConfig(width=32, tokens=4, pointnet=(16, 32), head_hidden=(32,), tactile_width=16)
 
 

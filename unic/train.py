@@ -51,8 +51,8 @@ from unic.data import FrameSet, load_frames
 from unic.model import UNIC
 from unic.validate import evaluate_grid, grid_table, load_validation
 
-__all__ = ["EpochEvent", "Progress", "RunResult", "resolve_device", "run_dir",
-           "train_runs"]
+__all__ = ["EpochEvent", "Progress", "RunResult", "make_optimizer", "resolve_device", "run_dir",
+           "train_runs", "train_step"]
 
 Progress = Callable[[int, int, str], None]
 """``progress(steps done, steps in all runs, what is training)``."""
@@ -144,7 +144,7 @@ def _generator(device: torch.device, *key: int) -> torch.Generator:
     return torch.Generator(device).manual_seed(seed)
 
 
-def _optimizer(model: UNIC, cfg: TrainConfig) -> torch.optim.AdamW:
+def make_optimizer(model: UNIC, cfg: TrainConfig) -> torch.optim.AdamW:
     """AdamW; weight decay on matrices and embeddings (dim >= 2), not on biases and norms."""
     params = [p for p in model.parameters() if p.requires_grad]
     groups = [{"params": [p for p in params if p.dim() >= 2], "weight_decay": cfg.weight_decay},
@@ -193,6 +193,26 @@ def _loss(model: UNIC, out: Tensor, batch: dict[str, Tensor], positive_weight: f
     return d.amin(2).mean() + d.amin(1).mean()
 
 
+def train_step(model: UNIC, batch: dict[str, Tensor], cfg: TrainConfig,
+               optimizer: torch.optim.Optimizer, masking: torch.Generator,
+               moving: torch.Generator, forward: torch.nn.Module | None = None) -> Tensor:
+    """One optimisation step on ``batch`` (as ``FrameSet.batch`` gives it, changed in place):
+    augmentation, forward pass through ``forward`` (the model, or its DDP wrapper), loss,
+    backward, gradient clipping, optimiser step. Returns the detached loss. The training loop
+    and ``bench.model_latency`` both time this one step."""
+    if cfg.augment.rotation_deg > 0 or cfg.augment.translation > 0:
+        _augment(batch, cfg.augment, moving)
+    out = (forward or model)(batch["points"], batch["rotation"], batch["wrench"],
+                             batch["tactile"], batch["present"], generator=masking)
+    loss = _loss(model, out, batch, cfg.positive_weight)
+    optimizer.zero_grad(set_to_none=True)
+    loss.backward()
+    if cfg.grad_clip > 0:
+        torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
+    optimizer.step()
+    return loss.detach()
+
+
 # ----------------------------------------------------------------------------- the loop
 
 
@@ -218,18 +238,8 @@ def _fit(model: UNIC, data: FrameSet, val: FrameSet, cfg: TrainConfig, method: s
             for group in optimizer.param_groups:
                 group["lr"] = lr
             index = order[i * cfg.batch_size:(i + 1) * cfg.batch_size][world.rank::world.world]
-            batch = data.batch(index, device)
-            if cfg.augment.rotation_deg > 0 or cfg.augment.translation > 0:
-                _augment(batch, cfg.augment, moving)
-            out = ddp(batch["points"], batch["rotation"], batch["wrench"], batch["tactile"],
-                      batch["present"], generator=masking)
-            loss = _loss(model, out, batch, cfg.positive_weight)
-            optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            if cfg.grad_clip > 0:
-                torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
-            optimizer.step()
-            loss_sum += loss.detach()
+            loss_sum += train_step(model, data.batch(index, device), cfg, optimizer, masking,
+                                   moving, forward=ddp)
             bar(1, None)
         if world.world > 1:
             dist.all_reduce(loss_sum)
@@ -295,7 +305,7 @@ def _train_one(store_path: Path, store: Any, data: FrameSet, val: FrameSet, meth
     model = UNIC(cfg.model, store.shapes)
     model.set_normalization(store.normalization)
     model.to(device)
-    optimizer = _optimizer(model, cfg)
+    optimizer = make_optimizer(model, cfg)
     start = 0
     if (folder / CHECKPOINT).exists():
         if not resume:

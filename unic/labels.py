@@ -13,6 +13,8 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
+from unic.model import farthest_points
+
 __all__ = ["LabelConfig", "affordance_labels", "pad_contacts", "patch_targets"]
 
 _CHUNK = 256  # frames per block, bounds memory to about _CHUNK * M * N floats
@@ -83,15 +85,7 @@ def patch_targets(points: Tensor, labels: Tensor, count: int) -> Tensor:
     out = torch.zeros(points.shape[0], count, 3)
     for start in range(0, points.shape[0], _CHUNK):
         pts, lab = points[start:start + _CHUNK], labels[start:start + _CHUNK]
-        rows = torch.arange(pts.shape[0])
         positive = lab > 0  # (f, M)
-        nearest = torch.full(positive.shape, torch.inf)  # (f, M) distance to the chosen set
-        pick = lab.argmax(1)  # (f,)
-        chosen = []
-        for _ in range(count):
-            chosen.append(pts[rows, pick])  # (f, 3)
-            nearest = torch.minimum(nearest, (pts - chosen[-1][:, None]).square().sum(-1))
-            pick = nearest.masked_fill(~positive, -1.0).argmax(1)
-        patch = torch.stack(chosen, 1)  # (f, L, 3)
+        patch = farthest_points(pts, count, lab.argmax(1), positive)  # (f, L, 3)
         out[start:start + _CHUNK] = torch.where(positive.any(1)[:, None, None], patch, 0.0)
     return out

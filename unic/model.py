@@ -130,6 +130,24 @@ class Block(nn.Module):
         return x + self.mlp(self.ln_2(x))
 
 
+def farthest_points(xyz: Tensor, count: int, first: Tensor,
+                    allowed: Tensor | None = None) -> Tensor:
+    """Batched farthest-point sampling: ``count`` points (B, count, 3) of ``xyz`` (B, M, 3).
+
+    Starts at index ``first`` (B,); each next point is the one farthest from those chosen,
+    among the ``allowed`` (B, M) points if given (fewer allowed points than ``count``: the last
+    ones repeat). Shared by the point encoder's cells and the end-to-end targets.
+    """
+    rows = torch.arange(xyz.shape[0], device=xyz.device)
+    nearest = torch.full_like(xyz[..., 0], math.inf)  # (B, M) distance to the chosen set
+    pick, chosen = first, []
+    for _ in range(count):
+        chosen.append(xyz[rows, pick])  # (B, 3)
+        nearest = torch.minimum(nearest, (xyz - chosen[-1][:, None]).square().sum(-1))
+        pick = (nearest if allowed is None else nearest.masked_fill(~allowed, -1.0)).argmax(1)
+    return torch.stack(chosen, 1)
+
+
 def group_points(xyz: Tensor, groups: int) -> Tensor:
     """Split each cloud into ``groups`` downsampled subsets; returns weights (B, groups, M).
 
@@ -139,17 +157,9 @@ def group_points(xyz: Tensor, groups: int) -> Tensor:
     feature of each cell. Computed without gradient; ``xyz`` is (B, M, 3).
     """
     with torch.no_grad():
-        rows = torch.arange(xyz.shape[0], device=xyz.device)
-        dist = (xyz - xyz.mean(1, keepdim=True)).square().sum(-1)  # (B, M)
-        nearest = torch.full_like(dist, math.inf)  # (B, M) squared distance to closest centre
-        centres = []
-        for _ in range(groups):
-            centre = xyz[rows, dist.argmax(1)]  # (B, 3)
-            centres.append(centre)
-            nearest = torch.minimum(nearest, (xyz - centre[:, None]).square().sum(-1))
-            dist = nearest
-        centres_t = torch.stack(centres, 1)  # (B, G, 3)
-        cell = torch.cdist(xyz, centres_t).argmin(-1)  # (B, M)
+        first = (xyz - xyz.mean(1, keepdim=True)).square().sum(-1).argmax(1)  # (B,)
+        centres = farthest_points(xyz, groups, first)  # (B, G, 3)
+        cell = torch.cdist(xyz, centres).argmin(-1)  # (B, M)
         onehot = F.one_hot(cell, groups).to(xyz.dtype).transpose(1, 2)  # (B, G, M)
         # A cell can be empty only when the cloud has fewer than G distinct points (padding):
         # it then averages nothing (a zero token) rather than 0 / 0.

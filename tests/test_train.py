@@ -76,8 +76,6 @@ def test_validation_grid_and_frames_agree(runs, tiny_store):
                            & (pl.col("condition") == "all"))["chamfer_mm"].drop_nans()
     assert row["n_frames"][0] == len(picked)
     assert row["value"][0] == pytest.approx(picked.mean(), rel=1e-5)
-    assert grid.equals(evaluate_grid(est.model, open_store(tiny_store),
-                                     labels=TINY.labels))
 
 
 def test_resume_gives_the_uninterrupted_result(tiny_store, tmp_path):

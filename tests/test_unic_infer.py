@@ -14,20 +14,16 @@ from store import open_store
 from store.errors import CheckpointError, DataError
 from store.schema import condition
 from unic import ContactEstimator, InputError
-from unic.checkpoint import CHECKPOINT, build_model, read_checkpoint
-from unic.config import load_train_config
+from unic.checkpoint import CHECKPOINT, read_checkpoint
 from unic.model import ModelConfig
-from unic.train import run_dir, train_runs
+from unic.train import run_dir
 from unic.validate import load_validation, predict
 
 
 @pytest.fixture(scope="module")
-def run(tiny_store: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+def run(debug_runs: Path) -> Path:
     """A debug-trained UNIC run on the tiny store."""
-    out = tmp_path_factory.mktemp("infer-runs")
-    cfg = load_train_config("tiny", overrides={"debug": True})
-    train_runs(tiny_store, ["unic"], [0], out, cfg)
-    return run_dir(out, "unic", 0)
+    return run_dir(debug_runs, "unic", 0)
 
 
 @pytest.fixture(scope="module")
@@ -133,7 +129,9 @@ def test_foreign_safetensors_file(tmp_path):
 def test_checkpoint_of_another_architecture(run, tmp_path):
     ckpt = read_checkpoint(run)
     with pytest.raises(CheckpointError, match=r"another architecture \(differs in model.width"):
-        build_model(ckpt, ModelConfig(width=128))
+        ContactEstimator.load(run, expected=ModelConfig(width=128))
+    assert ContactEstimator.load(run, expected=ckpt.model_config()).model.cfg.width == \
+        ckpt.model_config().width
     meta = dict(ckpt.meta)
     meta["config"] = json.loads(json.dumps(meta["config"]))
     meta["config"]["model"]["tokens"] = 4  # header claims another config than the weights

@@ -30,7 +30,7 @@ from torch import Tensor
 from store.errors import DataError
 from unic.checkpoint import Checkpoint, build_model, read_checkpoint
 from unic.data import INPUTS
-from unic.model import MODALITY_NAMES, UNIC
+from unic.model import MODALITY_NAMES, UNIC, ModelConfig
 
 __all__ = ["ContactEstimator", "InputError", "Prediction", "Skipping"]
 
@@ -83,10 +83,11 @@ class ContactEstimator:
 
     @classmethod
     def load(cls, checkpoint: str | Path, device: str | torch.device = "cpu",
-             fast: bool = True) -> ContactEstimator:
-        """Load a checkpoint file or run folder; raises :class:`store.errors.CheckpointError`."""
+             fast: bool = True, expected: ModelConfig | None = None) -> ContactEstimator:
+        """Load a checkpoint file or run folder; raises :class:`store.errors.CheckpointError`,
+        also when ``expected`` is given and the checkpoint's architecture differs from it."""
         ckpt = read_checkpoint(checkpoint)
-        return cls(build_model(ckpt), device, fast, ckpt)
+        return cls(build_model(ckpt, expected), device, fast, ckpt)
 
     @property
     def modalities(self) -> tuple[str, ...]:

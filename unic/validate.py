@@ -96,20 +96,14 @@ def evaluate_frames(model: UNIC, frames: FrameSet, conditions: Sequence[str] | N
     return pl.concat(tables)
 
 
-def evaluate_grid(model: UNIC, frames: FrameSet | Any, conditions: Sequence[str] | None = None,
-                  batch_size: int = 32, labels: LabelConfig | None = None) -> pl.DataFrame:
-    """Tidy metric means: objects x subset x condition x metric → ``value``, ``n_frames``.
+def evaluate_grid(model: UNIC, frames: FrameSet, conditions: Sequence[str] | None = None,
+                  batch_size: int = 32) -> pl.DataFrame:
+    """Tidy metric means of ``frames`` (see :func:`load_validation`): objects x subset x
+    condition x metric → ``value``, ``n_frames``.
 
-    ``frames`` is a :class:`FrameSet` (see :func:`load_validation`) or a store, whose val split
-    is then loaded with ``labels``, required then: the labels the model was trained with.
     Metrics per subset follow :data:`SUBSET_METRICS`; an empty group gives ``value`` NaN with
     ``n_frames`` 0.
     """
-    if not isinstance(frames, FrameSet):
-        if labels is None:
-            raise TypeError("evaluate_grid on a store needs the labels the model was trained "
-                            "with")
-        frames = load_validation(frames, labels)
     rows = []
     for cond in conditions_for(model, conditions):
         scores = _scores(model, frames, cond, batch_size)

@@ -12,9 +12,12 @@ import contextlib
 import sys
 from collections.abc import Iterator
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import typer
+
+if TYPE_CHECKING:
+    from ingest.config import IngestConfig
 
 app = typer.Typer(
     name="unic",
@@ -53,7 +56,7 @@ def _progress(label: str, unit: str = "") -> Iterator:
     bar = Progress(*columns)
     task = bar.add_task(label, total=None, info="")
 
-    def update(done: int, total: int, info: str = "") -> None:
+    def update(done: int, total: int, info: object = "") -> None:
         if not bar.live.is_started:
             bar.start()
         bar.update(task, completed=done, total=total, info=f"{info} {unit}".strip())
@@ -63,10 +66,6 @@ def _progress(label: str, unit: str = "") -> Iterator:
     finally:
         if bar.live.is_started:
             bar.stop()
-
-
-def _echo(text: str) -> None:
-    typer.echo(text)
 
 
 @app.command()
@@ -85,10 +84,11 @@ def record(
     cfg = load_rig_config(preset, config)
     with _progress("record", "frames") as update:
         summary = record_dataset(cfg, out, seed, preset=preset, overwrite=overwrite,
-                                 workers=workers, progress=lambda d, t, f: update(d, t, f"{f}"))
+                                 workers=workers, progress=update)
     rate = summary.frames / summary.seconds if summary.seconds > 0 else 0.0
-    _echo(f"recorded {summary.recorded} of {summary.episodes} episodes ({summary.frames} frames, "
-          f"{rate:.0f} frames/s) into {summary.out}; {summary.bytes / 1e6:.1f} MB in all")
+    typer.echo(f"recorded {summary.recorded} of {summary.episodes} episodes ({summary.frames} "
+               f"frames, {rate:.0f} frames/s) into {summary.out}; "
+               f"{summary.bytes / 1e6:.1f} MB in all")
 
 
 @app.command()
@@ -106,17 +106,23 @@ def ingest(
     Files that cannot be ingested are reported one line each; the others are still ingested
     and the exit code is 1.
     """
-    from rich.console import Console
-
-    from ingest import ingest as run_ingest
     from ingest import load_ingest_config
 
-    cfg = load_ingest_config(config)
+    _run_ingest(inputs, store, load_ingest_config(config), seed, workers)
+
+
+def _run_ingest(inputs: list[Path], store: Path, cfg: IngestConfig, seed: int,
+                workers: int) -> None:
+    """Ingest with a progress bar, then the summary table, one line per failed file, and
+    exit code 1 if any failed."""
+    from rich.console import Console
+
+    from ingest import ingest
+
     with _progress("ingest", "frames") as update:
-        report = run_ingest(inputs, store, cfg, seed=seed, workers=workers,
-                            progress=lambda d, t, f: update(d, t, f"{f}"))
+        report = ingest(inputs, store, cfg, seed=seed, workers=workers, progress=update)
     Console().print(report.summary_table())
-    _echo(report.message)
+    typer.echo(report.message)
     for failure in report.failed:
         typer.echo(f"error: {failure.message}", err=True)
     if not report.ok:
@@ -175,7 +181,7 @@ def train(
         last = resolve(cfg, r.method).val_last_k
         console.print(grid_table(r.summary, f"{r.method} seed {r.seed}: mean of the last "
                                  f"{last} validations"))
-        _echo(f"{r.method} seed {r.seed}: {r.run_dir}")
+        typer.echo(f"{r.method} seed {r.seed}: {r.run_dir}")
 
 
 @app.command()
@@ -196,7 +202,7 @@ def evaluate(
         folder = evaluate_runs(runs, out, store, timing_passes=passes,
                                replay_methods=replay or ["unic"], device=device,
                                progress=update)
-    _echo(f"results in {folder}; replays in {folder / 'replays'}")
+    typer.echo(f"results in {folder}; replays in {folder / 'replays'}")
 
 
 @app.command()
@@ -211,7 +217,7 @@ def report(
     from reports import render_report
 
     for path in render_report(results, out or results / "report", format_.split(",")):
-        _echo(str(path))
+        typer.echo(str(path))
 
 
 @app.command()
@@ -242,7 +248,6 @@ def demo(
     from rich.console import Console
 
     from evaluate.runner import evaluate_runs
-    from ingest import ingest as run_ingest
     from ingest import load_ingest_config
     from record import load_rig_config
     from record.sim.dataset import record_dataset
@@ -256,17 +261,9 @@ def demo(
     with _progress("record", "frames") as update:
         record_dataset(load_rig_config(preset), folders["recording"], seed, preset=preset,
                        workers=workers, reuse=True,
-                       progress=lambda d, t, f: update(d, t, f"{f}"))
+                       progress=update)
     console.rule("2/5 ingest")
-    with _progress("ingest", "frames") as update:
-        ingested = run_ingest([folders["recording"]], folders["store"], load_ingest_config(),
-                              seed=seed, workers=workers,
-                              progress=lambda d, t, f: update(d, t, f"{f}"))
-    _echo(ingested.message)
-    if not ingested.ok:
-        for failure in ingested.failed:
-            typer.echo(f"error: {failure.message}", err=True)
-        raise typer.Exit(1)
+    _run_ingest([folders["recording"]], folders["store"], load_ingest_config(), seed, workers)
     console.rule(f"3/5 train {', '.join(METHODS)} ('{protocol}' protocol)")
     with _progress("train") as update:
         train_runs(folders["store"], list(METHODS), [seed], folders["runs"],
@@ -278,10 +275,10 @@ def demo(
     console.rule("5/5 report")
     written = render_report(folders["results"], folders["report"])
     replays = sorted((folders["results"] / "replays").glob("*.rrd"))
-    _echo("report: " + ", ".join(str(p) for p in written))
-    _echo("replays: " + ", ".join(str(p) for p in replays))
+    typer.echo("report: " + ", ".join(str(p) for p in written))
+    typer.echo("replays: " + ", ".join(str(p) for p in replays))
     if replays:
-        _echo(f"open one with: unic view {replays[0]}")
+        typer.echo(f"open one with: unic view {replays[0]}")
 
 
 def main(argv: list[str] | None = None) -> None:

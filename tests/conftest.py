@@ -36,6 +36,23 @@ def tiny_store(tiny_recording: Path, tmp_path_factory: pytest.TempPathFactory) -
     return root
 
 
+DEBUG_SEEDS = (0, 1)
+"""Seeds of the ``debug_runs`` fixture."""
+
+
+@pytest.fixture(scope="session")
+def debug_runs(tiny_store: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """All four methods x ``DEBUG_SEEDS`` trained on ``tiny_store`` with the debug protocol
+    (a few steps per epoch), as ``unic train`` lays them out (read-only for tests)."""
+    from unic.config import METHODS, load_train_config
+    from unic.train import train_runs
+
+    out = tmp_path_factory.mktemp("debug-runs")
+    train_runs(tiny_store, list(METHODS), list(DEBUG_SEEDS), out,
+               load_train_config("tiny", overrides={"debug": True}))
+    return out
+
+
 @pytest.fixture
 def synthetic_episode():
     """Factory writing a small synthetic episode (MCAP + static sidecar) through

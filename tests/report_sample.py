@@ -14,10 +14,11 @@ from pathlib import Path
 import numpy as np
 import polars as pl
 
+from evaluate.runner import summarise
 from reports.labels import METHODS, METRICS, OBJECTS, not_applicable
 from store.schema import CONDITIONS, TABLE_ONE_GROUPS
 
-__all__ = ["SAMPLE_TOOL", "sample_metrics", "summarise", "write_sample_results"]
+__all__ = ["SAMPLE_TOOL", "sample_metrics", "write_sample_results"]
 
 SAMPLE_TOOL = "tests.report_sample (synthetic numbers, not a measurement)"
 
@@ -61,18 +62,6 @@ def sample_metrics(methods: Sequence[str] = METHODS, seeds: Sequence[int] = (0, 
                                 "metric": spec.name, "value": value * drift,
                                 "n_frames": 120 if objects == "seen" else 80, "source": source})
     return pl.DataFrame(rows, schema_overrides={"seed": pl.Int64, "n_frames": pl.Int64})
-
-
-def summarise(metrics: pl.DataFrame) -> pl.DataFrame:
-    """``summary.parquet`` from ``metrics.parquet``: validation rows, mean and std over seeds.
-
-    The std is the sample std (ddof = 1); NaN values are left out of both and of ``n_seeds``.
-    """
-    valid = metrics.filter((pl.col("source") == "validation") & pl.col("value").is_not_nan())
-    return (valid.group_by(["method", "objects", "subset", "condition", "metric"],
-                           maintain_order=True)
-            .agg(pl.col("value").mean().alias("mean"), pl.col("value").std().alias("std"),
-                 pl.len().cast(pl.Int64).alias("n_seeds")))
 
 
 def _timing(methods: Sequence[str]) -> pl.DataFrame:

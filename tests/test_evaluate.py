@@ -14,26 +14,15 @@ from evaluate.runner import _complete_frame, evaluate_runs, find_runs
 from reports import load_results, render_report
 from store import open_store
 from store.errors import ConfigError, DataError
+from tests.conftest import DEBUG_SEEDS as SEEDS
 from unic.checkpoint import build_model, read_checkpoint
 from unic.config import METHODS, load_train_config
-from unic.train import train_runs
 from unic.validate import conditions_for, evaluate_grid, load_validation
 
-SEEDS = (0, 1)
-
 
 @pytest.fixture(scope="module")
-def runs(tiny_store: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """All four methods, two seeds, a debug protocol on the tiny store."""
-    out = tmp_path_factory.mktemp("runs")
-    train_runs(tiny_store, list(METHODS), list(SEEDS), out,
-               load_train_config("tiny", overrides={"debug": True}))
-    return out
-
-
-@pytest.fixture(scope="module")
-def results(runs: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
-    return evaluate_runs(runs, tmp_path_factory.mktemp("results") / "res", timing_passes=3)
+def results(debug_runs: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return evaluate_runs(debug_runs, tmp_path_factory.mktemp("results") / "res", timing_passes=3)
 
 
 def test_results_folder_follows_the_contract_and_renders(results, tmp_path):
@@ -44,9 +33,9 @@ def test_results_folder_follows_the_contract_and_renders(results, tmp_path):
                                          "degradation.png"}
 
 
-def test_validation_rows_are_the_mean_of_each_runs_last_validations(runs, results):
+def test_validation_rows_are_the_mean_of_each_runs_last_validations(debug_runs, results):
     metrics = pl.read_parquet(results / "metrics.parquet")
-    for run in find_runs(runs):
+    for run in find_runs(debug_runs):
         log = pl.read_parquet(run.folder / "log.parquet")
         last = sorted(log["epoch"].unique())[-run.protocol["val_last_k"]:]
         expected = (log.filter(pl.col("epoch").is_in(last) & pl.col("value").is_not_nan())
@@ -69,8 +58,8 @@ def test_validation_rows_are_the_mean_of_each_runs_last_validations(runs, result
     assert cell["std"][0] == pytest.approx(per_seed.std(ddof=1))
 
 
-def test_final_rows_equal_the_checkpoints_grid(runs, results, tiny_store):
-    run = next(r for r in find_runs(runs) if r.method == "unic_nomask" and r.seed == 1)
+def test_final_rows_equal_the_checkpoints_grid(debug_runs, results, tiny_store):
+    run = next(r for r in find_runs(debug_runs) if r.method == "unic_nomask" and r.seed == 1)
     model = build_model(read_checkpoint(run.folder))
     grid = evaluate_grid(model, load_validation(open_store(tiny_store),
                                                 load_train_config("tiny").labels))
@@ -133,28 +122,28 @@ def test_inference_is_timed_on_a_frame_with_every_modality(tiny_store):
         _complete_frame(val)
 
 
-def test_evaluate_options_are_checked(runs, tmp_path):
+def test_evaluate_options_are_checked(debug_runs, tmp_path):
     with pytest.raises(ConfigError, match="unknown device 'gpu'"):
-        evaluate_runs(runs, tmp_path / "res", device="gpu")
+        evaluate_runs(debug_runs, tmp_path / "res", device="gpu")
     with pytest.raises(ConfigError, match="timing passes must be at least 1"):
-        evaluate_runs(runs, tmp_path / "res", timing_passes=0)
+        evaluate_runs(debug_runs, tmp_path / "res", timing_passes=0)
 
 
-def test_mixed_or_unfinished_runs_are_refused_naming_what_is_wrong(runs, tmp_path):
+def test_mixed_or_unfinished_runs_are_refused_naming_what_is_wrong(debug_runs, tmp_path):
     with pytest.raises(DataError, match="no training runs"):
         find_runs(tmp_path)
-    mixed = _copy(runs, tmp_path)
+    mixed = _copy(debug_runs, tmp_path)
     shutil.rmtree(mixed / "visual" / "seed1")
     with pytest.raises(DataError,
                        match=r"visual lacks seeds \[1\] \(seeds in the folder: \[0, 1\]\)"):
         find_runs(mixed)
-    shutil.copytree(runs / "visual" / "seed1", mixed / "visual" / "seed1")
+    shutil.copytree(debug_runs / "visual" / "seed1", mixed / "visual" / "seed1")
     (mixed / "e2e" / "seed0" / "summary.parquet").unlink()
     with pytest.raises(DataError, match=r"e2e/seed0: no summary.parquet"):
         find_runs(mixed)
 
 
-def test_a_store_of_another_version_is_refused(runs, tiny_store, tmp_path, synthetic_episode):
+def test_a_store_of_another_version_is_refused(debug_runs, tiny_store, tmp_path, synthetic_episode):
     from ingest import ingest, load_ingest_config
 
     other = tmp_path / "store"
@@ -163,11 +152,11 @@ def test_a_store_of_another_version_is_refused(runs, tiny_store, tmp_path, synth
     synthetic_episode(tmp_path / "extra", "extra-episode")
     assert ingest([tmp_path / "extra"], other, load_ingest_config(), workers=1).changed
     with pytest.raises(DataError, match="store version 2, but the runs were trained on version 1"):
-        evaluate_runs(runs, tmp_path / "res", store_path=other, timing_passes=1)
+        evaluate_runs(debug_runs, tmp_path / "res", store_path=other, timing_passes=1)
 
 
-def test_conditions_follow_the_methods_inputs(runs):
-    for run in find_runs(runs):
+def test_conditions_follow_the_methods_inputs(debug_runs):
+    for run in find_runs(debug_runs):
         model = build_model(read_checkpoint(run.folder))
         names = {c.name for c in conditions_for(model)}
         assert names == ({"all", "no_rotation"} if run.method == "visual" else

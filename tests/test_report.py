@@ -9,6 +9,7 @@ from pathlib import Path
 import polars as pl
 import pytest
 
+from evaluate.runner import summarise
 from reports import build_report, comparisons, load_results, paper_comparisons, render_report
 from reports.labels import METRICS, OBJECTS, condition_label, not_applicable
 from reports.model import Table
@@ -17,7 +18,7 @@ from reports.render_md import render_markdown
 from reports.render_tex import render_latex
 from store.errors import ConfigError
 from store.schema import CONDITIONS
-from tests.report_sample import summarise, write_sample_results
+from tests.report_sample import write_sample_results
 
 N_COLS = len(OBJECTS) * len(CONDITIONS)
 # Cells dropped from the fixture folder: they must show as n/a and be listed.

@@ -9,10 +9,11 @@ from pathlib import Path
 import polars as pl
 import pytest
 
+from evaluate.runner import summarise
 from reports import load_results, render_report
 from reports.results import FILES
 from store.errors import DataError
-from tests.report_sample import summarise, write_sample_results
+from tests.report_sample import write_sample_results
 
 
 @pytest.fixture

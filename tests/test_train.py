@@ -177,12 +177,15 @@ def test_augmentation_moves_each_cloud_rigidly_with_its_targets():
 
     gen = torch.Generator().manual_seed(3)
     points = torch.rand(6, 200, 3, dtype=torch.float64)
-    batch = {"points": points.clone(), "targets": points[:, :16].clone()}
+    targets = points[:, :16].clone()
+    targets[4:] = 0  # frames without contact: the paper's zeros
+    batch = {"points": points.clone(), "targets": targets}
     _augment(batch, AugmentConfig(rotation_deg=30.0, translation=0.05), gen)
     moved = batch["points"]
     assert (moved - points).abs().max() > 1e-3  # it moved
     diff = lambda x: x[:, :, None] - x[:, None]  # noqa: E731 (B, M, M, 3)
     torch.testing.assert_close(diff(moved).norm(dim=-1), diff(points).norm(dim=-1))
-    torch.testing.assert_close(batch["targets"], moved[:, :16])
+    torch.testing.assert_close(batch["targets"][:4], moved[:4, :16])
+    assert (batch["targets"][4:] == 0).all()  # no contact stays at the origin
     shift = moved.mean(1) - points.mean(1)
     assert shift.abs().max() <= 0.05 + 1e-9  # centroid moves by the translation only

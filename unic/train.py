@@ -163,7 +163,10 @@ def _lr(cfg: TrainConfig, step: int, total: int, per_epoch: int) -> float:
 
 
 def _augment(batch: dict[str, Tensor], cfg: AugmentConfig, generator: torch.Generator) -> None:
-    """Move each cloud (and its end-to-end targets) rigidly about its centroid, in place."""
+    """Move each cloud (and its end-to-end targets) rigidly about its centroid, in place.
+
+    The targets of a frame without contact stay at the origin: they are the paper's zeros for
+    no contact, a code rather than points of the scene."""
     points = batch["points"]  # (B, M, 3)
     B, like = points.shape[0], {"device": points.device, "dtype": points.dtype}
     axis = F.normalize(torch.randn(B, 3, generator=generator, **like), dim=1)
@@ -175,9 +178,15 @@ def _augment(batch: dict[str, Tensor], cfg: AugmentConfig, generator: torch.Gene
     rot = torch.eye(3, **like) + sin * cross + (1 - cos) * cross @ cross  # Rodrigues
     shift = (torch.rand(B, 1, 3, generator=generator, **like) * 2 - 1) * cfg.translation
     centre = points.mean(1, keepdim=True)  # (B, 1, 3)
-    for key in ("points", "targets"):
-        if key in batch:
-            batch[key] = (batch[key] - centre) @ rot.transpose(1, 2) + centre + shift
+
+    def move(x: Tensor) -> Tensor:
+        return (x - centre) @ rot.transpose(1, 2) + centre + shift
+
+    batch["points"] = move(points)
+    if "targets" in batch:
+        targets = batch["targets"]  # (B, L, 3)
+        no_contact = (targets == 0).all(2).all(1)[:, None, None]  # (B, 1, 1)
+        batch["targets"] = torch.where(no_contact, targets, move(targets))
 
 
 def _loss(model: UNIC, out: Tensor, batch: dict[str, Tensor], positive_weight: float) -> Tensor:

@@ -115,11 +115,12 @@ def test_group_points_partitions_the_cloud_independent_of_order():
     assert torch.allclose(w[:, :, perm], group_points(xyz[:, perm], 6))
 
 
-def test_a_cloud_of_few_distinct_points_gives_a_finite_map():
+@pytest.mark.parametrize("pool", ["mean", "max"])
+def test_a_cloud_of_few_distinct_points_gives_a_finite_map(pool):
     xyz = torch.tensor([[0.1, 0.0, 0.5], [0.0, 0.1, 0.5]]).repeat(1, 512, 1)  # 2 distinct
     w = group_points(xyz, 8)
     assert torch.isfinite(w).all() and w.sum(-1).max() == 1  # empty cells average nothing
-    model = UNIC(ModelConfig(), SHAPES).eval()
+    model = UNIC(ModelConfig(point_pool=pool), SHAPES).eval()
     with torch.no_grad():
         out = run(model, {**frames(1), "points": xyz})
     assert torch.isfinite(out).all()

@@ -193,6 +193,8 @@ class PointEncoder(nn.Module):
             index = cell[..., None].expand(-1, -1, features.shape[-1])  # (B, M, C)
             pooled = features.new_full((xyz.shape[0], self.tokens, features.shape[-1]),
                                        -math.inf).scatter_reduce(1, index, features, "amax")
+            # An empty cell (padding) pools nothing, a zero feature as the mean gives.
+            pooled = torch.where(weights.sum(-1, keepdim=True) > 0, pooled, 0.0)
         else:
             pooled = weights @ features  # (B, T, C)
         return self.proj(pooled) + self.where(centres)  # (B, T, D)

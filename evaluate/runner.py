@@ -14,21 +14,28 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 import polars as pl
 
 from evaluate.replay import EpisodeReplay, write_replay
 from evaluate.timing import time_conditions
+from store import open_store, table_one
 from store.atomic import write_parquet_atomic, write_text_atomic
+from store.config import from_mapping
 from store.errors import ConfigError, DataError
 from store.provenance import provenance
+from store.reader import FrameArrays, Store
 from store.schema import OBJECT_SETS, SUBSETS
-
-if TYPE_CHECKING:
-    from store.reader import Store
-    from unic.labels import LabelConfig
+from unic.checkpoint import CHECKPOINT, build_model, read_checkpoint
+from unic.data import FrameSet
+from unic.infer import ContactEstimator
+from unic.labels import LabelConfig
+from unic.metrics import score_maps
+from unic.model import UNIC
+from unic.train import resolve_device
+from unic.validate import evaluate_grid, load_validation, predict
 
 __all__ = ["METRICS_SCHEMA", "Run", "evaluate_runs", "find_runs", "open_runs_store",
            "summarise"]
@@ -36,7 +43,7 @@ __all__ = ["METRICS_SCHEMA", "Run", "evaluate_runs", "find_runs", "open_runs_sto
 METRICS_SCHEMA = {"method": pl.String, "seed": pl.Int64, "objects": pl.String,
                   "subset": pl.String, "condition": pl.String, "metric": pl.String,
                   "value": pl.Float64, "n_frames": pl.Int64, "source": pl.String}
-RUN_FILES = ("config.json", "checkpoint.safetensors", "summary.parquet")
+RUN_FILES = ("config.json", CHECKPOINT, "summary.parquet")
 PROTOCOL_KEYS = ("epochs", "val_every", "val_last_k")
 
 
@@ -98,10 +105,6 @@ def open_runs_store(found: Sequence[Run], store_path: str | Path | None = None
                     ) -> tuple[Store, LabelConfig]:
     """The store the runs of :func:`find_runs` were trained on (or ``store_path``, which must
     be that version) and the labels they were trained with."""
-    from store import open_store
-    from store.config import from_mapping
-    from unic.labels import LabelConfig
-
     trained_on = found[0].store
     store = open_store(store_path or trained_on["path"])
     if store.version != trained_on["version"]:
@@ -127,7 +130,7 @@ def _tagged(grid: pl.DataFrame, run: Run, source: str) -> pl.DataFrame:
         pl.col("n_frames").cast(pl.Int64), pl.lit(source).alias("source"))
 
 
-def _replay_episodes(frames: Any, per_group: int = 1) -> list[str]:
+def _replay_episodes(frames: FrameSet) -> list[str]:
     """Validation episodes to replay: per object set, one of each kind of scene."""
     chosen: list[str] = []
     for objects in OBJECT_SETS:
@@ -136,22 +139,18 @@ def _replay_episodes(frames: Any, per_group: int = 1) -> list[str]:
             if subset == "all_contact":
                 mask &= ~frames.subsets["single_contact"]  # a chain or object contact
             ids = [e for e in dict.fromkeys(frames.episode_id[mask].tolist()) if e not in chosen]
-            chosen += ids[:per_group]
+            chosen += ids[:1]
     return chosen
 
 
-def _write_replays(model: Any, method: str, store: Any, frames: Any, folder: Path,
-                   episodes: Sequence[str]) -> list[Path]:
-    from unic.metrics import score_maps
-    from unic.validate import predict
-
+def _write_replays(model: UNIC, method: str, frames: FrameSet, shown: dict[str, FrameArrays],
+                   folder: Path) -> list[Path]:
+    """A replay per episode of ``shown`` (its stored frames, as read once for every method)."""
     if model.cfg.head != "sampling":
         return []  # the end-to-end baseline predicts no affordance map to show
     written = []
-    for episode in episodes:
-        index = np.flatnonzero(frames.episode_id == episode)
-        subset = frames.select(index)
-        raw = store.frames(episodes=[episode])
+    for episode, raw in shown.items():
+        subset = frames.select(np.flatnonzero(frames.episode_id == episode))
         out = predict(model, subset)
         scores = score_maps(out, subset.inputs["points"], subset.labels, subset.has_contact)
         offsets = raw.contact_offsets
@@ -173,7 +172,7 @@ def _protocol(run: Run) -> dict[str, int]:
             "last_k": run.protocol["val_last_k"]}
 
 
-def _complete_frame(frames: Any) -> dict[str, np.ndarray]:
+def _complete_frame(frames: FrameSet) -> dict[str, np.ndarray]:
     """The first validation frame with every modality present: the one inference is timed on."""
     complete = np.flatnonzero(frames.inputs["present"].all(1).numpy())
     if not len(complete):
@@ -190,18 +189,14 @@ def evaluate_runs(runs: str | Path, out: str | Path, store_path: str | Path | No
     ``store_path`` defaults to the store the runs were trained on (it must be that version).
     ``progress(done, total, what)`` is called as runs are evaluated.
     """
-    from store import table_one
-    from unic.checkpoint import build_model, read_checkpoint
-    from unic.infer import ContactEstimator
-    from unic.train import resolve_device
-    from unic.validate import evaluate_grid, load_validation
-
     if timing_passes < 1:
         raise ConfigError(f"timing passes must be at least 1, got {timing_passes}")
     torch_device = resolve_device(device)
     found = find_runs(runs)
     store, labels = open_runs_store(found, store_path)
     val = load_validation(store, labels)
+    shown = ({e: store.frames(episodes=[e]) for e in _replay_episodes(val)}
+             if any(r.method in replay_methods for r in found) else {})
     out = Path(out)
     (out / "replays").mkdir(parents=True, exist_ok=True)
     tables, timings, replays = [], [], []
@@ -219,8 +214,7 @@ def evaluate_runs(runs: str | Path, out: str | Path, store_path: str | Path | No
                                            timing_passes))
             timed.add(run.method)
             if run.method in replay_methods:
-                replays += _write_replays(model, run.method, store, val, out / "replays",
-                                          _replay_episodes(val))
+                replays += _write_replays(model, run.method, val, shown, out / "replays")
     if progress:
         progress(len(found), len(found), "done")
     metrics = pl.concat(tables).cast(METRICS_SCHEMA)

@@ -77,8 +77,7 @@ def frame(batch: int = 1, seed: int = 0,
     return {"points": torch.rand(batch, *shapes["points"], generator=g) * 0.4 + 0.3,
             "rotation": q / q.norm(dim=1, keepdim=True),
             "wrench": torch.randn(batch, 6, generator=g),
-            "tactile": torch.randn(batch, *shapes.get("tactile", SHAPES["tactile"]),
-                                   generator=g) * 0.2,
+            "tactile": torch.randn(batch, *shapes["tactile"], generator=g) * 0.2,
             "present": torch.ones(batch, 4, dtype=torch.bool)}
 
 

@@ -47,7 +47,7 @@ from store.errors import CheckpointError, ConfigError
 from store.provenance import provenance
 from unic.checkpoint import CHECKPOINT, config_diff, load_state, read_checkpoint, write_checkpoint
 from unic.config import AugmentConfig, TrainConfig, method_model, resolve
-from unic.data import FrameSet, load_frames
+from unic.data import INPUTS, FrameSet, load_frames
 from unic.model import UNIC
 from unic.validate import evaluate_grid, grid_table, load_validation
 
@@ -211,8 +211,7 @@ def train_step(model: UNIC, batch: dict[str, Tensor], cfg: TrainConfig,
     and ``bench.model_latency`` both time this one step."""
     if cfg.augment.rotation_deg > 0 or cfg.augment.translation > 0:
         _augment(batch, cfg.augment, moving)
-    out = (forward or model)(batch["points"], batch["rotation"], batch["wrench"],
-                             batch["tactile"], batch["present"], generator=masking)
+    out = (forward or model)(*(batch[k] for k in INPUTS), generator=masking)
     loss = _loss(model, out, batch, cfg.positive_weight)
     optimizer.zero_grad(set_to_none=True)
     loss.backward()

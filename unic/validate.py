@@ -18,7 +18,7 @@ import torch
 from torch import Tensor
 
 from store.schema import CONDITIONS, OBJECT_SETS, SUBSETS, Condition
-from unic.data import FrameSet, load_frames
+from unic.data import INPUTS, FrameSet, load_frames
 from unic.labels import LabelConfig
 from unic.metrics import METRICS, SUBSET_METRICS, mean_metrics, score_maps, score_points
 from unic.model import UNIC
@@ -63,8 +63,7 @@ def predict(model: UNIC, frames: FrameSet, condition: Condition = CONDITIONS[0],
     outputs = []
     for start in range(0, len(frames), batch_size):
         batch = frames.batch(torch.arange(start, min(start + batch_size, len(frames))), device)
-        outputs.append(model(batch["points"], batch["rotation"], batch["wrench"],
-                             batch["tactile"], batch["present"], skip=skip).float().cpu())
+        outputs.append(model(*(batch[k] for k in INPUTS), skip=skip).float().cpu())
     model.train(was_training)
     return torch.cat(outputs)
 

@@ -83,10 +83,6 @@ def _allocate(total: int, shares: list[float]) -> list[int]:
 NO_CONTACT = ("hover", "free")
 
 
-def _inclusive(bounds: tuple[int, int]) -> tuple[int, int]:
-    return bounds[0], bounds[1] + 1
-
-
 def plan_episodes(cfg: RigConfig, seed: int) -> list[EpisodeSpec]:
     """The dataset's episodes: objects balanced per set, scenarios in the configured mix."""
     ds = cfg.dataset
@@ -95,16 +91,17 @@ def plan_episodes(cfg: RigConfig, seed: int) -> list[EpisodeSpec]:
             (("seen", ds.seen_episodes), ("unseen", ds.unseen_episodes))):
         rng = np.random.default_rng([seed, set_index])
         objects = [n for n, (s, _, _) in GRASPED.items() if s == object_set]
-        lengths = {True: ds.no_contact_frames, False: ds.frames}
         shares = [getattr(ds.mix, s) for s in SCENARIOS]
         scenarios = np.repeat(SCENARIOS, _allocate(count, shares))
         rng.shuffle(scenarios)
         order = rng.permutation(count)  # objects round-robin, in a shuffled episode order
         for i in range(count):
+            shortest, longest = (ds.no_contact_frames if scenarios[i] in NO_CONTACT
+                                 else ds.frames)
             specs.append(EpisodeSpec(
                 episode_id=f"{object_set}-{i:05d}", index=i, object_set=object_set,
                 object=objects[order[i] % len(objects)], scenario=str(scenarios[i]),
-                frames=int(rng.integers(*_inclusive(lengths[scenarios[i] in NO_CONTACT]))),
+                frames=int(rng.integers(shortest, longest + 1)),
                 moving_camera=bool(rng.random() < ds.moving_camera_share),
                 seed=int(np.random.SeedSequence([seed, set_index, i]).generate_state(1)[0]),
             ))

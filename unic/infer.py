@@ -232,9 +232,8 @@ class ContactEstimator:
 
     def _onnx(self, skip: tuple[str, ...]) -> Runner:
         """The model exported by ``torch.export`` to ONNX (batch size dynamic, ``present`` an
-        input) in an ONNX Runtime session with torch's thread count."""
-        import onnxruntime as ort
-
+        input) in ONNX Runtime: batches in a session with torch's thread count, single frames
+        in a session of one thread (see :func:`_ort_session`)."""
         module = Skipping(self.model, ()).eval()
         names = [*module.used, "present"]
         example = self._torch_args(module, self._example(2), 2)  # batch 1 would be fixed
@@ -248,12 +247,10 @@ class ContactEstimator:
                                         output_names=["out"], verbose=False,
                                         dynamic_shapes=(tuple({0: batch} for _ in example),))
         exporter.setLevel(level)
-        options = ort.SessionOptions()
-        options.intra_op_num_threads = torch.get_num_threads()
-        options.inter_op_num_threads = 1
-        options.log_severity_level = 3  # warnings of the graph optimiser are not the user's
-        session = ort.InferenceSession(program.model_proto.SerializeToString(), options,
-                                       providers=["CPUExecutionProvider"])
+        graph = program.model_proto.SerializeToString()
+        single = _ort_session(graph, 1)
+        many = _ort_session(graph, torch.get_num_threads()) if torch.get_num_threads() > 1 \
+            else single
         shapes = self.model.shapes
 
         def run(values: dict[str, np.ndarray], batch: int) -> Tensor:
@@ -261,6 +258,7 @@ class ContactEstimator:
                     for n in module.used}
             feed["present"] = np.repeat(np.array([[n in values for n in module.used]]), batch,
                                         axis=0)  # (B, K)
+            session = single if batch == 1 else many
             return torch.from_numpy(session.run(None, feed)[0])
 
         return run
@@ -313,6 +311,24 @@ class ContactEstimator:
             values[name] = np.ascontiguousarray(
                 _canonical_quaternion(a) if name == "rotation" else a)
         return values, skip, batch
+
+
+def _ort_session(graph: bytes, threads: int) -> Any:
+    """An ONNX Runtime session of ``graph`` on the CPU with ``threads`` intra-op threads.
+
+    One frame's forward is bound by per-operator overhead (about 330 small nodes): a second
+    thread gains 3 % there (1.61 against 1.65 ms), while its spin-waiting between operators
+    takes a core from the robot program beside it (``bench.live_latency``: p99 31.4 against
+    29.0 ms). A batch of 64 gains 1.7x from it (0.75 against 1.28 ms a frame). Measured in
+    docs/model.md, "Latency".
+    """
+    import onnxruntime as ort
+
+    options = ort.SessionOptions()
+    options.intra_op_num_threads = threads
+    options.inter_op_num_threads = 1
+    options.log_severity_level = 3  # warnings of the graph optimiser are not the user's
+    return ort.InferenceSession(graph, options, providers=["CPUExecutionProvider"])
 
 
 def _array(name: str, value: Any) -> np.ndarray:

@@ -61,8 +61,11 @@ def write_recordings(folder: Path, count: int, tactile: bool) -> None:
                 if tactile:
                     for side in ("tactile_left", "tactile_right"):
                         w.write(side, image_32fc2(s, side, np.zeros((7, 9, 2))), s)
+        # a program's ground truth ("geometry"): not a person's pick, so not checked to lie
+        # on the cloud (the cloud here is noise around the point)
         write_annotation(sidecar_path(path), ContactAnnotation(
-            name, "block", "seen", "point", "table", points=np.array([[0.0, 0.0, 0.5]])))
+            name, "block", "seen", "point", "table", points=np.array([[0.0, 0.0, 0.5]]),
+            annotator="bench.ingest_memory", source="geometry"))
 
 
 def measure(count: int, tactile: bool, workers: int) -> dict[str, Any]:
@@ -79,6 +82,10 @@ def measure(count: int, tactile: bool, workers: int) -> dict[str, Any]:
              "--config", str(_config(Path(tmp), tactile))],
             capture_output=True, text=True, env=env)
         seconds = time.perf_counter() - start
+        if done.returncode != 0:  # a failed recording would not measure what is asked
+            tail = done.stderr.strip().splitlines()[-1:] or ["no output"]
+            raise SystemExit(f"unic ingest of {count} recordings exited {done.returncode}: "
+                             f"{tail[0]}")
         found = _RSS.search(done.stderr)
         return {"recordings": count, "tactile": tactile, "workers": workers,
                 "exit_code": done.returncode, "seconds": round(seconds, 1),

@@ -238,15 +238,21 @@ class ContactEstimator:
         names = [*module.used, "present"]
         example = self._torch_args(module, self._example(2), 2)  # batch 1 would be fixed
         batch = torch.export.Dim("batch", min=1, max=4096)
-        exporter = logging.getLogger("torch.onnx")
-        level = exporter.level
-        exporter.setLevel(logging.ERROR)  # "torchvision is not installed" and the like
-        with warnings.catch_warnings(), torch.no_grad():
-            warnings.simplefilter("ignore")
-            program = torch.onnx.export(module, example, dynamo=True, input_names=names,
-                                        output_names=["out"], verbose=False,
-                                        dynamic_shapes=(tuple({0: batch} for _ in example),))
-        exporter.setLevel(level)
+        # The exporter's notes ("torchvision is not installed", onnx_ir's hundreds of INFO
+        # lines on merged initialisers) are not the user's: errors only, during the export.
+        loggers = [logging.getLogger(n) for n in ("torch.onnx", "onnx_ir", "onnxscript")]
+        levels = [lg.level for lg in loggers]
+        for lg in loggers:
+            lg.setLevel(logging.ERROR)
+        try:
+            with warnings.catch_warnings(), torch.no_grad():
+                warnings.simplefilter("ignore")
+                program = torch.onnx.export(module, example, dynamo=True, input_names=names,
+                                            output_names=["out"], verbose=False,
+                                            dynamic_shapes=(tuple({0: batch} for _ in example),))
+        finally:
+            for lg, level in zip(loggers, levels, strict=True):
+                lg.setLevel(level)
         graph = program.model_proto.SerializeToString()
         single = _ort_session(graph, 1)
         many = _ort_session(graph, torch.get_num_threads()) if torch.get_num_threads() > 1 \

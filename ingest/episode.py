@@ -187,6 +187,11 @@ the schema text lacks, a wrong value type, a short buffer): a fault of the file.
 
 MAX_STAMP_NS = 2**63 - 1
 """Stamps (header and log time, ns since the epoch) must lie in [0, MAX_STAMP_NS]."""
+CLOCK_JUMP_NS = 60 * 10**9
+"""Between two messages of a topic, in log order, the header stamp may advance differently
+from the log time by at most this: more is a clock jump (an NTP step, a sensor re-synced,
+sim time restarted). Transport latency and its jitter, a stalled recorder (whose log times
+then bunch up) and a sim clock at another real-time factor stay seconds below it."""
 
 
 def message_stamps(messages: list[LogMessage], where: str) -> np.ndarray:
@@ -209,7 +214,27 @@ def message_stamps(messages: list[LogMessage], where: str) -> np.ndarray:
         if bad is not None:
             raise DataError(f"{where}: message {bad} has {kind} {values[bad]} ns, outside "
                             f"0 to 2^63 - 1 ns")
+    _check_clock(np.array(header, np.int64), np.array(log, np.int64), where)
     return effective_stamps(np.array(header, np.int64), np.array(log, np.int64))
+
+
+def _check_clock(header: np.ndarray, log: np.ndarray, where: str) -> None:
+    """A :class:`DataError` naming ``where`` if the header stamps (S,) jump against the log
+    times (S,) between consecutive messages (zero stamps, which take the log time, skipped):
+    which part of the recording has the right clock cannot be told, so the file fails."""
+    stamped = np.flatnonzero(header)
+    if len(stamped) < 2:
+        return
+    h, lg = header[stamped], log[stamped]
+    jump = np.diff(h).astype(np.float64) - np.diff(lg)  # float: an int64 difference may wrap
+    bad = np.flatnonzero(np.abs(jump) > CLOCK_JUMP_NS)
+    if len(bad):
+        i = int(bad[0])
+        raise DataError(f"{where}: header stamps jump by {(h[i + 1] - h[i]) / 1e9:+.1f} s "
+                        f"between messages {stamped[i]} and {stamped[i + 1]} while the log "
+                        f"time advances {(lg[i + 1] - lg[i]) / 1e9:+.1f} s (a clock jump of "
+                        f"more than {CLOCK_JUMP_NS // 10**9} s; one topic's stamps must "
+                        "follow one clock)")
 
 
 def transform_tree(rec: Recording, cfg: IngestConfig) -> TransformTree | None:

@@ -126,8 +126,7 @@ def _run(run: _Run, found: Inputs, workers: int, progress: Progress | None) -> N
              run.previous.version if run.previous else "none")
     if progress:
         progress(0, len(todo), 0)
-    probes = {s: run.probe_of(s, sidecars) for s in todo}
-    for source, result in _process(todo, run.cfg, workers, probes):
+    for source, result in _process(todo, run.cfg, workers, run.prober(sidecars)):
         run.add(source, result, sidecars)
         if progress:
             progress(run.done, len(todo), run.report.frames_added)
@@ -186,13 +185,14 @@ _Outcome = EpisodeResult | DataError | Unexpected
 
 
 def _process(todo: list[Source], cfg: IngestConfig, workers: int,
-             probes: dict[Source, Probe | None]) -> Iterator[tuple[Source, _Outcome]]:
-    """Process ``todo`` in a pool, each with the probe of its likely sidecar; yields (source,
-    outcome) in ``todo`` order."""
+             probe_of: Callable[[Source], Probe | None]
+             ) -> Iterator[tuple[Source, _Outcome]]:
+    """Process ``todo`` in a pool, each with the probe of its likely sidecar (``probe_of``,
+    made when the recording is submitted); yields (source, outcome) in ``todo`` order."""
     workers = min(workers or os.cpu_count() or 1, len(todo))
     if workers <= 1:
         for s in todo:
-            yield s, _attempt(s, cfg, probes[s])
+            yield s, _attempt(s, cfg, probe_of(s))
         return
     # spawn, not fork: the parent may hold polars/arrow thread pools a forked child must not.
     context = multiprocessing.get_context("spawn")
@@ -200,7 +200,7 @@ def _process(todo: list[Source], cfg: IngestConfig, workers: int,
                                 initargs=(os.getpid(),)) as pool:
         # at most AHEAD results per worker wait for the parent: memory does not grow with todo
         pending = iter(todo)
-        window = collections.deque((s, pool.submit(_attempt, s, cfg, probes[s]))
+        window = collections.deque((s, pool.submit(_attempt, s, cfg, probe_of(s)))
                                    for s in itertools.islice(pending, workers * _AHEAD))
         try:
             while window:
@@ -210,7 +210,7 @@ def _process(todo: list[Source], cfg: IngestConfig, workers: int,
                 except Exception as exc:  # a worker lost (killed, out of memory)
                     outcome = unexpected(s.name, exc)
                 for nxt in itertools.islice(pending, 1):
-                    window.append((nxt, pool.submit(_attempt, nxt, cfg, probes[nxt])))
+                    window.append((nxt, pool.submit(_attempt, nxt, cfg, probe_of(nxt))))
                 yield s, outcome
         finally:
             for _, f in window:
@@ -386,17 +386,24 @@ class _Run:
         return readable
 
     @staticmethod
-    def probe_of(source: Source, sidecars: dict[str, _Sidecar]) -> Probe | None:
-        """The probe of the sidecar that likely annotates ``source`` (its manifest episode's,
-        the one beside it, the one of its stem); the episode id proper is known only once
-        the recording is read (:meth:`_checked` measures again if the guess was wrong)."""
-        if source.cut is not None:
-            side = sidecars.get(source.cut.episode_id)
-        else:
-            beside = sidecar_path(source.path).resolve()
-            side = next((s for s in sidecars.values() if s.path.resolve() == beside),
-                        sidecars.get(recording_stem(source.path)))
-        return probe(side.annotation) if side is not None else None
+    def prober(sidecars: dict[str, _Sidecar]) -> Callable[[Source], Probe | None]:
+        """``probe_of(source)``: the probe of the sidecar that likely annotates ``source`` (its
+        manifest episode's, the one beside it, the one of its stem); the episode id proper is
+        known only once the recording is read (:meth:`_checked` measures again if the guess
+        was wrong)."""
+        # indexed once: a scan of every sidecar per recording made 2,000 recordings spend
+        # 26 s here before the first was submitted
+        by_path = {side.path.resolve(): side for side in reversed(sidecars.values())}
+
+        def probe_of(source: Source) -> Probe | None:
+            if source.cut is not None:
+                side = sidecars.get(source.cut.episode_id)
+            else:
+                side = by_path.get(sidecar_path(source.path).resolve(),
+                                   sidecars.get(recording_stem(source.path)))
+            return probe(side.annotation) if side is not None else None
+
+        return probe_of
 
     def _claimed(self, episode_id: str, name: str) -> str:
         return (f"{name}: episode id {episode_id!r} already comes from "

@@ -148,10 +148,18 @@ def _clock(role, k, msg):
     return msg
 
 
+def _jump_back(role, k, msg):
+    if role == "points" and k >= 2:  # the camera's clock stepped back a day (NTP)
+        msg["header"]["stamp"]["sec"] -= 86_400
+    return msg
+
+
 @pytest.mark.parametrize(("mutate", "problem"), [
     (_overlapping, "point cloud 0: PointCloud2 fields 'x' and 'y' overlap"),
     (_nanosec, "/ft/wrench: message 1 has header stamp nanosec 4000000000, outside 0"),
     (_clock, "/ft/wrench (wrench): no sample within 50 ms of any cloud stamp"),
+    (_jump_back, "/camera/depth/points: header stamps jump by -86399.9 s between messages 1 "
+                 "and 2 while the log time advances +0.1 s (a clock jump"),
 ])
 def test_lies_the_fuzzer_found_are_rejected(synthetic_episode, tmp_path: Path, mutate,
                                             problem: str):

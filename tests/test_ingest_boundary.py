@@ -34,12 +34,27 @@ def _sec(value: int) -> Callable[[str, int, bytes], bytes]:
                                    if topic == CLOUDS and k == 2 else data)
 
 
+_PAUSE_S = 220_000_000  # 7 years: a gap of 2.2e9 frames at 10 Hz, past int32
+
+
+def _paused(topic: str, k: int, data: bytes) -> bytes:
+    """A payload change: clouds from 2 on stamped ``_PAUSE_S`` later (their log times too:
+    a pause of the recording, not a clock jump)."""
+    if topic != CLOUDS or k < 2:
+        return data
+    return data[:4] + struct.pack("<i", struct.unpack("<i", data[4:8])[0] + _PAUSE_S) + data[8:]
+
+
 MUTANTS: dict[str, tuple[dict, str]] = {
     "negative-stamp": ({"payload": _sec(-5)}, "header stamp -4800000000 ns, outside 0"),
     "log-time-max": ({"log_time": lambda t, k, v: 2**64 - 1 if k == 1 else v},
                      "log time 18446744073709551615 ns, outside 0"),
     "clock-jump": ({"payload": _sec(2**31 - 1)},
-                   "dropped_frames = 3802580468 does not fit the store's int32 column"),
+                   "header stamps jump by +380258047.1 s between messages 1 and 2 while the log "
+                   "time advances +0.1 s (a clock jump"),
+    "long-pause": ({"payload": _paused, "log_time": lambda t, k, v: v + _PAUSE_S * 10**9 if (
+        t == CLOUDS and k >= 2) else v}, "dropped_frames = 2200000000 does not fit the store's "
+                   "int32 column"),
     "empty-schema": ({"schema_text": {CLOUDS: b""}}, "lack a header stamp"),
     "foreign-schema": ({"schema_text": {"/ft/wrench": b"int32 x\n"}}, "lack a header stamp"),
     "huge-seed": ({"metadata": {"seed": str(10**40)}}, "seed 1" + "0" * 40 + " is outside"),

@@ -53,6 +53,23 @@ def debug_runs(tiny_store: Path, tmp_path_factory: pytest.TempPathFactory) -> Pa
     return out
 
 
+@pytest.fixture(scope="module")
+def run(debug_runs: Path) -> Path:
+    """The debug-trained UNIC run (seed 0) of ``debug_runs``."""
+    from unic.train import run_dir
+
+    return run_dir(debug_runs, "unic", 0)
+
+
+@pytest.fixture(scope="module")
+def est(run: Path):
+    """``run`` loaded as a robot program loads it (default backend, warmed up); one per test
+    module, so that no module sees another's changes to it."""
+    from unic.infer import ContactEstimator
+
+    return ContactEstimator.load(run)
+
+
 @pytest.fixture
 def synthetic_episode():
     """Factory writing a small synthetic episode (MCAP + static sidecar) through

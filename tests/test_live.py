@@ -22,8 +22,6 @@ from store import open_store
 from store.contract import EPISODE_METADATA
 from store.errors import ConfigError
 from tests.test_record_cli import unic
-from unic.infer import ContactEstimator
-from unic.train import run_dir
 from unic_platform.live import (
     TOPICS,
     FollowSource,
@@ -34,16 +32,6 @@ from unic_platform.live import (
     Synchroniser,
     run_live,
 )
-
-
-@pytest.fixture(scope="module")
-def run(debug_runs: Path) -> Path:
-    return run_dir(debug_runs, "unic", 0)
-
-
-@pytest.fixture(scope="module")
-def est(run: Path) -> ContactEstimator:
-    return ContactEstimator.load(run)
 
 
 def _recording(tiny_recording: Path) -> Path:

@@ -21,20 +21,7 @@ from unic import ContactEstimator, InputError
 from unic.checkpoint import CHECKPOINT, read_checkpoint
 from unic.infer import BACKENDS
 from unic.model import ModelConfig
-from unic.train import run_dir
 from unic.validate import load_validation, predict
-
-
-@pytest.fixture(scope="module")
-def run(debug_runs: Path) -> Path:
-    """A debug-trained UNIC run on the tiny store."""
-    return run_dir(debug_runs, "unic", 0)
-
-
-@pytest.fixture(scope="module")
-def est(run: Path) -> ContactEstimator:
-    """The run loaded as a robot program loads it (default backend, warmed up)."""
-    return ContactEstimator.load(run)
 
 
 @pytest.fixture(scope="module")

@@ -1,11 +1,19 @@
-"""What every benchmark prints about the machine it ran on."""
+"""What every benchmark prints about the machine it ran on, and an ingest measured in a
+process of its own."""
 
 from __future__ import annotations
 
 import os
 import platform
+import re
+import subprocess
+import sys
+import time
+from pathlib import Path
 
 from store.provenance import cpu_model
+
+_RSS = re.compile(r"Maximum resident set size \(kbytes\): (\d+)")
 
 
 def machine() -> str:
@@ -17,3 +25,26 @@ def machine() -> str:
         mem = float("nan")
     return (f"{cpu}; {os.cpu_count()} cores; {mem:.0f} GiB; Python {platform.python_version()}; "
             f"{platform.system()} {platform.release()}")
+
+
+def measured_ingest(inputs: list[Path], store: Path, workers: int,
+                    *options: str) -> tuple[float, float]:
+    """``unic ingest`` of ``inputs`` into ``store`` in a fresh process under ``/usr/bin/time
+    -v`` (so that nothing this process did counts): its wall seconds (the process start
+    included, about 2 s) and peak RSS in MB (the largest process of the run). A failed
+    ingest stops the benchmark with its last line: it would not measure what is asked."""
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    start = time.perf_counter()
+    done = subprocess.run(
+        ["/usr/bin/time", "-v", sys.executable, "-m", "unic_platform", "-q", "ingest",
+         *map(str, inputs), "--store", str(store), "--workers", str(workers), *options],
+        capture_output=True, text=True, env=env)
+    seconds = time.perf_counter() - start
+    if done.returncode != 0:
+        tail = done.stderr.strip().splitlines()[-1:] or ["no output"]
+        raise SystemExit(f"unic ingest of {', '.join(map(str, inputs))} exited "
+                         f"{done.returncode}: {tail[0]}")
+    found = _RSS.search(done.stderr)
+    if found is None:
+        raise SystemExit("/usr/bin/time -v gave no peak memory (GNU time is needed)")
+    return seconds, int(found.group(1)) / 1024

@@ -15,20 +15,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import re
-import subprocess
-import sys
 import tempfile
-import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from bench.common import machine
-
-_RSS = re.compile(r"Maximum resident set size \(kbytes\): (\d+)")
+from bench.common import machine, measured_ingest
 
 
 def write_recordings(folder: Path, count: int, tactile: bool) -> None:
@@ -69,27 +62,15 @@ def write_recordings(folder: Path, count: int, tactile: bool) -> None:
 
 
 def measure(count: int, tactile: bool, workers: int) -> dict[str, Any]:
-    """Write, ingest under ``/usr/bin/time -v`` and return the figures of one run."""
+    """Write, ingest in a process of its own and return the figures of one run."""
     with tempfile.TemporaryDirectory(prefix="unic-mem-") as tmp:
         data = Path(tmp) / "data"
         data.mkdir()
         write_recordings(data, count, tactile)
-        env = {**os.environ, "OMP_NUM_THREADS": "1"}
-        start = time.perf_counter()
-        done = subprocess.run(
-            ["/usr/bin/time", "-v", sys.executable, "-m", "unic_platform", "-q", "ingest",
-             str(data), "--store", str(Path(tmp) / "store"), "--workers", str(workers),
-             "--config", str(_config(Path(tmp), tactile))],
-            capture_output=True, text=True, env=env)
-        seconds = time.perf_counter() - start
-        if done.returncode != 0:  # a failed recording would not measure what is asked
-            tail = done.stderr.strip().splitlines()[-1:] or ["no output"]
-            raise SystemExit(f"unic ingest of {count} recordings exited {done.returncode}: "
-                             f"{tail[0]}")
-        found = _RSS.search(done.stderr)
+        seconds, rss = measured_ingest([data], Path(tmp) / "store", workers,
+                                       "--config", str(_config(Path(tmp), tactile)))
         return {"recordings": count, "tactile": tactile, "workers": workers,
-                "exit_code": done.returncode, "seconds": round(seconds, 1),
-                "peak_rss_mb": round(int(found.group(1)) / 1024, 1) if found else None}
+                "seconds": round(seconds, 1), "peak_rss_mb": round(rss, 1)}
 
 
 def _config(folder: Path, tactile: bool) -> Path:

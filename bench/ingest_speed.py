@@ -15,9 +15,9 @@ figure; ``--json`` also writes them. Not a test: nothing is asserted.
 ``--session-gb N`` measures a session log instead: the recorded episodes are copied, one
 after another (10 s apart in log time, as many times over as needed), into one MCAP file of
 at least N GB with an episode manifest and a sidecar per episode; then the raw read of that
-file, and its ingest (each episode read through the chunk index). Peak memory is reported
-from ``getrusage``: this process, and the largest of its worker processes; run under
-``/usr/bin/time -v`` for the whole tree's figure.
+file, and its ingest (each episode read through the chunk index) in a fresh ``unic ingest``
+process under ``/usr/bin/time -v``, whose peak memory (the largest process of the run) is
+reported.
 """
 
 from __future__ import annotations
@@ -35,7 +35,7 @@ from typing import Any
 
 import numpy as np
 
-from bench.common import machine
+from bench.common import machine, measured_ingest
 from store.atomic import write_text_atomic
 
 
@@ -200,17 +200,11 @@ def build_session(data: Path, out: Path, gigabytes: float) -> tuple[Path, int]:
     return path, count
 
 
-def _peak_rss_mb() -> tuple[float, float]:
-    """Peak resident memory (MB) of this process and of its largest child process."""
-    import resource
-
-    return (resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
-            resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024)
-
-
 def session(args: argparse.Namespace, tmp: Path, figures: dict[str, Any]) -> None:
-    """The session-log measurement (``--session-gb``) into ``figures``."""
-    from ingest import ingest, load_ingest_config
+    """The session-log measurement (``--session-gb``) into ``figures``: the ingest runs in a
+    process of its own, so that its peak memory is not this process's (which built the log
+    and read it raw)."""
+    from store import open_store
 
     data = args.data or tmp / "data"
     if not (data.is_dir() and any(data.glob("*.mcap"))):
@@ -220,15 +214,13 @@ def session(args: argparse.Namespace, tmp: Path, figures: dict[str, Any]) -> Non
     figures.update(build_s=time.perf_counter() - start, files=1, episodes=episodes,
                    bytes=log.stat().st_size)
     figures["raw_read_1_s"], figures["messages"] = raw_read([str(log)], 1)
-    start = time.perf_counter()
-    report = ingest([log], tmp / "store", load_ingest_config(), seed=args.seed,
-                    workers=args.workers)
-    seconds = time.perf_counter() - start
-    own, child = _peak_rss_mb()
-    figures.update(ingest_s=seconds, frames=report.frames_added,
-                   frames_per_s=report.frames_added / seconds, failed=len(report.failed),
-                   added=len(report.added), ratio_to_raw_read_1=seconds / figures["raw_read_1_s"],
-                   peak_rss_mb_parent=own, peak_rss_mb_largest_worker=child)
+    seconds, rss = measured_ingest([log], tmp / "store", args.workers, "--seed",
+                                   str(args.seed))
+    stored = open_store(tmp / "store").episodes
+    frames = int(stored["frames"].sum())
+    figures.update(ingest_s=seconds, frames=frames, frames_per_s=frames / seconds,
+                   added=len(stored), ratio_to_raw_read_1=seconds / figures["raw_read_1_s"],
+                   peak_rss_mb=rss)
 
 
 def main() -> None:
@@ -282,12 +274,11 @@ def _print_session(figures: dict[str, Any]) -> None:
     print(f"session log: {figures['bytes'] / 1e9:.2f} GB, {figures['episodes']} episodes, "
           f"{figures['messages']} messages (built in {figures['build_s']:.0f} s)")
     print(f"raw mcap read (no decoding): {figures['raw_read_1_s']:.1f} s")
-    print(f"ingest ({figures['workers']} workers): {figures['ingest_s']:.1f} s, "
-          f"{figures['frames']} frames, {figures['frames_per_s']:.0f} frames/s, "
-          f"{figures['added']} episodes, {figures['failed']} failed; "
+    print(f"ingest ({figures['workers']} workers, a process of its own): "
+          f"{figures['ingest_s']:.1f} s, {figures['frames']} frames, "
+          f"{figures['frames_per_s']:.0f} frames/s, {figures['added']} episodes; "
           f"{figures['ratio_to_raw_read_1']:.1f}x the raw read")
-    print(f"peak RSS: {figures['peak_rss_mb_parent']:.0f} MB (ingest process), "
-          f"{figures['peak_rss_mb_largest_worker']:.0f} MB (largest worker)")
+    print(f"peak RSS: {figures['peak_rss_mb']:.0f} MB (the largest process of the ingest)")
 
 
 def _print(figures: dict[str, Any]) -> None:

@@ -188,10 +188,12 @@ the schema text lacks, a wrong value type, a short buffer): a fault of the file.
 MAX_STAMP_NS = 2**63 - 1
 """Stamps (header and log time, ns since the epoch) must lie in [0, MAX_STAMP_NS]."""
 CLOCK_JUMP_NS = 60 * 10**9
-"""Between two messages of a topic, in log order, the header stamp may advance differently
-from the log time by at most this: more is a clock jump (an NTP step, a sensor re-synced,
-sim time restarted). Transport latency and its jitter, a stalled recorder (whose log times
-then bunch up) and a sim clock at another real-time factor stay seconds below it."""
+"""Between two messages of a topic, in log order, a header stamp that moves by more than this
+while the log time does not follow (by more than this too) is a clock jump: an NTP step, a
+sensor re-synced, sim time restarted. Transport latency and its jitter, a stalled recorder
+(whose log times then bunch up) and a sim clock at another real-time factor stay seconds
+below it; a pause of the recording moves both clocks alike, and a junk log time with sound
+header stamps is not the header's jump."""
 
 
 def message_stamps(messages: list[LogMessage], where: str) -> np.ndarray:
@@ -226,8 +228,9 @@ def _check_clock(header: np.ndarray, log: np.ndarray, where: str) -> None:
     if len(stamped) < 2:
         return
     h, lg = header[stamped], log[stamped]
-    jump = np.diff(h).astype(np.float64) - np.diff(lg)  # float: an int64 difference may wrap
-    bad = np.flatnonzero(np.abs(jump) > CLOCK_JUMP_NS)
+    step = np.diff(h).astype(np.float64)  # float: a difference of int64 differences may wrap
+    bad = np.flatnonzero((np.abs(step) > CLOCK_JUMP_NS)
+                         & (np.abs(step - np.diff(lg)) > CLOCK_JUMP_NS))
     if len(bad):
         i = int(bad[0])
         raise DataError(f"{where}: header stamps jump by {(h[i + 1] - h[i]) / 1e9:+.1f} s "

@@ -11,7 +11,8 @@ MCAP file). Per frame: sync (waiting for the other streams), queue, crop, FPS, f
 and the total from the cloud's arrival to its predictions written; p50 and p99 over every
 frame, frames dropped, against the paper's 1.0-1.5 ms model time and the 100 ms frame budget.
 Goal: p99 below 30 ms end to end, no frame dropped. Weights are random unless ``--run`` names a
-trained model (latency does not depend on them); torch and ONNX Runtime use ``--threads``.
+trained model (latency does not depend on them); torch uses ``--threads``, ONNX Runtime one
+thread per single frame (``unic.infer``).
 """
 
 from __future__ import annotations

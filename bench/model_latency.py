@@ -20,7 +20,8 @@ the same process. Variants:
 - ``trace``: ``skip`` traced by TorchScript and frozen (the inference API's ``trace`` backend,
   numpy in);
 - ``onnxruntime``: the model exported by ``torch.export`` to ONNX, in ONNX Runtime with
-  ``present`` an input (the inference API's ``onnx`` backend, its default on the CPU);
+  ``present`` an input (the inference API's ``onnx`` backend, its default on the CPU; one
+  intra-op thread at batch 1, whatever ``--threads`` says);
 - ``estimator``: ``ContactEstimator.predict`` end to end on an already sampled cloud (input
   checks, numpy in and out, the patch), default backend;
 - ``compile`` (with ``--compile``): ``torch.compile`` of ``skip`` (inductor, C++ codegen).

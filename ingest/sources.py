@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import concurrent.futures as cf
 import csv
-import errno
 import hashlib
 import os
 import stat
@@ -34,6 +33,7 @@ from ingest.formats import format_of
 from record.annotation import recording_stem, sidecar_path
 from store.atomic import TMP_PREFIX
 from store.contract import ANNOTATION_SUFFIX
+from store.digests import file_sha256
 from store.errors import ConfigError, DataError
 
 __all__ = ["MANIFEST_SUFFIXES", "Cut", "Inputs", "Source", "discover", "hash_files",
@@ -235,23 +235,10 @@ def _manifest(log: Path) -> tuple[list[Cut] | None, set[Path]]:
 
 def _sha256(paths: list[Path]) -> str:
     if len(paths) == 1:
-        return _file_sha256(paths[0])
+        return file_sha256(paths[0])
     digest = hashlib.sha256()
     for p in paths:  # a bag: names and contents of its files, in name order
-        digest.update(f"{p.name}\0{_file_sha256(p)}\n".encode())
-    return digest.hexdigest()
-
-
-def _file_sha256(path: Path) -> str:
-    """The file's SHA-256; a file that is not regular (replaced by a FIFO since it was
-    found) is an :class:`OSError`, never read (opened without blocking, checked open)."""
-    digest = hashlib.sha256()
-    fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK)
-    with os.fdopen(fd, "rb") as fh:
-        if not stat.S_ISREG(os.fstat(fd).st_mode):
-            raise OSError(errno.EINVAL, "not a regular file", str(path))
-        while block := fh.read(1 << 20):
-            digest.update(block)
+        digest.update(f"{p.name}\0{file_sha256(p)}\n".encode())
     return digest.hexdigest()
 
 

@@ -14,8 +14,12 @@ detected: docs/store.md, "Damage".
 from __future__ import annotations
 
 import concurrent.futures as cf
+import errno
+import functools
 import hashlib
-from collections.abc import Mapping
+import os
+import stat
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -24,7 +28,8 @@ import polars as pl
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-__all__ = ["FILES_KEY", "Damage", "check_version", "describe_files", "row_group_digests"]
+__all__ = ["FILES_KEY", "Damage", "check_version", "describe_files", "file_sha256",
+           "row_group_digests"]
 
 FILES_KEY = "files"
 """Key of ``dataset.json`` holding the digests (absent in versions written before them)."""
@@ -51,9 +56,14 @@ class Damage:
         return f"{self.folder / self.file}: {self.problem}{held}"
 
 
-def _sha256(path: Path) -> str:
+def file_sha256(path: Path) -> str:
+    """The file's SHA-256; a file that is not regular (a FIFO, a device) is an
+    :class:`OSError`, never read (opened without blocking, checked once open)."""
     digest = hashlib.sha256()
-    with path.open("rb") as fh:
+    fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK)
+    with os.fdopen(fd, "rb") as fh:
+        if not stat.S_ISREG(os.fstat(fd).st_mode):
+            raise OSError(errno.EINVAL, "not a regular file", str(path))
         while block := fh.read(_BLOCK):
             digest.update(block)
     return digest.hexdigest()
@@ -80,7 +90,7 @@ def row_group_digests(path: Path) -> list[str]:
 
 def _entry(folder: Path, name: str) -> dict[str, Any]:
     path = folder / name
-    entry: dict[str, Any] = {"bytes": path.stat().st_size, "sha256": _sha256(path)}
+    entry: dict[str, Any] = {"bytes": path.stat().st_size, "sha256": file_sha256(path)}
     if name.startswith("frames/"):
         entry["row_groups"] = row_group_digests(path)
     return entry
@@ -96,26 +106,30 @@ def describe_files(folder: Path) -> dict[str, dict[str, Any]]:
         return dict(zip(names, pool.map(lambda n: _entry(folder, n), names), strict=True))
 
 
-def _held(episodes: pl.DataFrame | None, name: str, groups: list[int] | None = None
-          ) -> tuple[str, ...]:
+_Index = Callable[[], pl.DataFrame | None]
+"""The version's ``episodes.parquet`` (None: damaged or unreadable), read on first call."""
+
+
+def _held(episodes: _Index, name: str, groups: list[int] | None = None) -> tuple[str, ...]:
     """Episodes of ``episodes`` stored in chunk ``name`` (in row groups ``groups``: all)."""
-    if episodes is None or "chunk" not in episodes.columns:
+    table = episodes()
+    if table is None or "chunk" not in table.columns:
         return ()
-    part = episodes.filter(pl.col("chunk") == name)
+    part = table.filter(pl.col("chunk") == name)
     if groups is not None:
         part = part.filter(pl.col("row_group").is_in(groups))
     return tuple(part["episode_id"].to_list())
 
 
 def _check_file(folder: Path, name: str, want: Mapping[str, Any],
-                episodes: pl.DataFrame | None) -> Damage | None:
+                episodes: _Index) -> Damage | None:
     path = folder / name
     try:
         size = path.stat().st_size
         if size != want["bytes"]:
             return Damage(folder, name, f"{size} bytes, dataset.json says {want['bytes']} "
                           "(truncated or changed)", _held(episodes, name))
-        if _sha256(path) == want["sha256"]:
+        if file_sha256(path) == want["sha256"]:
             return None
     except FileNotFoundError:
         return Damage(folder, name, "missing", _held(episodes, name))
@@ -126,7 +140,7 @@ def _check_file(folder: Path, name: str, want: Mapping[str, Any],
 
 
 def _damaged_groups(path: Path, name: str, want: Mapping[str, Any],
-                    episodes: pl.DataFrame | None) -> tuple[str, ...]:
+                    episodes: _Index) -> tuple[str, ...]:
     """The episodes whose row groups of a damaged chunk differ from their digests (all of
     the chunk's when its footer is what changed)."""
     stored = want.get("row_groups")
@@ -149,14 +163,18 @@ def check_version(folder: Path, meta: Mapping[str, Any]) -> list[Damage]:
     if not isinstance(files, dict):
         return []
     index = "episodes.parquet"
-    damage = [d for d in [_check_file(folder, index, files[index], None)] if d] \
+    damage = [d for d in [_check_file(folder, index, files[index], lambda: None)] if d] \
         if index in files else []
-    episodes = None
-    if not damage:
+
+    @functools.cache  # read only to name the episodes of a damaged file: a healthy open
+    def episodes() -> pl.DataFrame | None:  # reads it once, in Store
+        if damage:
+            return None
         try:
-            episodes = pl.read_parquet(folder / index)
+            return pl.read_parquet(folder / index)
         except (OSError, pl.exceptions.PolarsError):
-            episodes = None
+            return None
+
     names = sorted(n for n in files if n != index)
     with cf.ThreadPoolExecutor(_THREADS) as pool:
         found = pool.map(lambda n: _check_file(folder, n, files[n], episodes), names)

@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import functools
 import json
-import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -29,6 +28,7 @@ import numpy as np
 from store.atomic import write_text_atomic
 from store.contract import ANNOTATION_FORMAT, ANNOTATION_SUFFIX, LOG_SUFFIXES, check_labels
 from store.errors import DataError
+from store.meta import json_depth
 from store.modalities import REFERENCE, role
 
 __all__ = ["MAX_COORDINATE_M", "MAX_DEPTH", "MAX_POINTS", "MAX_SIDECAR_BYTES", "SIM_ANNOTATOR",
@@ -53,8 +53,6 @@ MAX_TEXT = 1000
 _FIELDS = {"format", "episode_id", "recording", "frame_id", "unit", "annotator", "source",
            "suggested_by", "object", "object_set", "contact_kind", "contact_surface", "mode",
            "points", "cloud_stamp_ns", "suggested", "frames"}
-_JSON_STRING = re.compile(r'"[^"\\]*(?:\\.[^"\\]*)*"', re.DOTALL)
-_NOT_BRACKET = re.compile(r"[^\[\]{}]+")
 
 
 @dataclass
@@ -227,10 +225,7 @@ def _per_frame(doc: dict[str, Any], ann: ContactAnnotation) -> None:
 def _load_json(text: str) -> Any:
     """``json.loads`` with the nesting depth checked first (no ``RecursionError``), no
     NaN/Infinity literals and no integer of more than 20 digits (no ``OverflowError``)."""
-    brackets = np.frombuffer(_NOT_BRACKET.sub("", _JSON_STRING.sub("", text)).encode(),
-                             np.uint8)  # (B,) the structure's brackets, strings left out
-    steps = np.where((brackets == ord("[")) | (brackets == ord("{")), 1, -1)
-    if brackets.size and int(np.cumsum(steps).max()) > MAX_DEPTH:
+    if json_depth(text) > MAX_DEPTH:
         raise ValueError(f"JSON nested deeper than {MAX_DEPTH} levels")
 
     def reject(name: str) -> None:

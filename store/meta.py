@@ -9,16 +9,20 @@ is information for people and tools.
 from __future__ import annotations
 
 import json
+import re
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from store.errors import DataError
 from store.modalities import REFERENCE, Modality
 from store.schema import FORMAT
 from store.tables import Layout
 
-__all__ = ["META", "META_KEYS", "describe_modalities", "layout", "read_meta", "write_meta"]
+__all__ = ["META", "META_KEYS", "describe_modalities", "json_depth", "layout", "read_meta",
+           "write_meta"]
 
 META = "dataset.json"
 """File name of a version's metadata."""
@@ -73,3 +77,17 @@ def layout(meta: dict[str, Any]) -> Layout:
     order = [REFERENCE, *(name for name in table if name != REFERENCE)]
     return Layout({name: (tuple(str(c) for c in table[name]["columns"]),
                           tuple(int(n) for n in table[name]["shape"])) for name in order})
+
+
+_JSON_STRING = re.compile(r'"[^"\\]*(?:\\.[^"\\]*)*"', re.DOTALL)
+_NOT_BRACKET = re.compile(r"[^\[\]{}]+")
+
+
+def json_depth(text: str) -> int:
+    """How deep JSON ``text`` nests arrays and objects (brackets inside strings not counted),
+    found without parsing: ``json`` recurses once per level, so a document from outside (a
+    sidecar, a checkpoint's header) is measured before it is parsed."""
+    brackets = np.frombuffer(_NOT_BRACKET.sub("", _JSON_STRING.sub("", text)).encode(),
+                             np.uint8)  # (B,) the structure's brackets, strings left out
+    steps = np.where((brackets == ord("[")) | (brackets == ord("{")), 1, -1)
+    return max(int(np.cumsum(steps).max()), 0) if brackets.size else 0

@@ -29,7 +29,7 @@ from torch import nn
 from store.atomic import atomic_file
 from store.config import deep_update, from_mapping, to_dict
 from store.errors import CheckpointError, ConfigError, DataError
-from store.meta import read_meta
+from store.meta import json_depth, read_meta
 from store.preprocess import Preprocess
 from unic.config import TrainConfig
 from unic.model import UNIC, ModelConfig
@@ -155,25 +155,6 @@ def read_checkpoint(path: str | Path) -> Checkpoint:
     return Checkpoint(path, meta, tensors)
 
 
-def _depth(text: str) -> int:
-    """How deep JSON ``text`` nests arrays and objects (brackets inside strings not counted),
-    found without parsing (``json`` recurses once per level)."""
-    depth = level = 0
-    in_string = escaped = False
-    for ch in text:
-        if in_string:
-            escaped, in_string = (not escaped and ch == "\\"), in_string and (escaped or ch != '"')
-            continue
-        if ch == '"':
-            in_string = True
-        elif ch in "[{":
-            level += 1
-            depth = max(depth, level)
-        elif ch in "]}":
-            level -= 1
-    return depth
-
-
 def _header(path: Path, text: str | None) -> Any:
     """The parsed JSON header (None when absent or not JSON); one past the size or depth
     limits is a :class:`CheckpointError`."""
@@ -182,7 +163,7 @@ def _header(path: Path, text: str | None) -> Any:
     if len(text) > MAX_HEADER_BYTES:
         raise CheckpointError(f"{path}: checkpoint header is {len(text)} bytes, more than "
                               f"{MAX_HEADER_BYTES}")
-    depth = _depth(text)
+    depth = json_depth(text)
     if depth > MAX_DEPTH:
         raise CheckpointError(f"{path}: checkpoint header nests {depth} levels deep, more "
                               f"than {MAX_DEPTH}")

@@ -54,13 +54,12 @@ def recording(folder: Path, episodes: int, minutes: float, seed: int) -> list[Pa
 
 
 def estimator(run: str | None, backend: str | None) -> ContactEstimator:
-    """The trained model of ``run``, or the default model with random weights (seeded)."""
+    """The trained model of ``run``, or the default model with random weights (seeded); not
+    warmed up here: ``run_live`` prepares every set of missing modalities."""
     if run:
-        return ContactEstimator.load(run, backend=backend)  # type: ignore[arg-type]
+        return ContactEstimator.load(run, backend=backend, warm_up=False)  # type: ignore[arg-type]
     torch.manual_seed(0)
-    est = ContactEstimator(UNIC(ModelConfig(), contract_shapes()), backend=backend)  # type: ignore[arg-type]
-    est.warm_up()
-    return est
+    return ContactEstimator(UNIC(ModelConfig(), contract_shapes()), backend=backend)  # type: ignore[arg-type]
 
 
 def main() -> None:

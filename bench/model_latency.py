@@ -118,9 +118,9 @@ def variants(model: UNIC, removed: tuple[str, ...], compile_: bool
     skipping = Skipping(model, removed)
     args = (*(x[k] for k in skipping.used), torch.ones(1, len(skipping.used), dtype=torch.bool))
     given = {k: v.numpy() for k, v in x.items() if k not in removed}  # (1, ...) arrays
-    runners = {backend: ContactEstimator(model, backend=backend)._runner(removed)
-               for backend in ("trace", "onnx")}  # the inference API's forward passes
-    est = ContactEstimator(model)
+    est = ContactEstimator(model, backend="onnx")  # the API's default on the CPU
+    runners = {"trace": ContactEstimator(model, backend="trace")._runner(removed),
+               "onnx": est._runner(removed)}  # the inference API's forward passes (one export)
     one = {k: v[0] for k, v in given.items()}
 
     def no_grad(f: Callable[[], object]) -> Callable[[], object]:
@@ -217,7 +217,7 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)  # the random weights; latency does not depend on them
     print(machine())
-    model = (ContactEstimator.load(args.checkpoint).model if args.checkpoint
+    model = (ContactEstimator.load(args.checkpoint, warm_up=False).model if args.checkpoint
              else UNIC(ModelConfig(), SHAPES)).eval()
     print(f"model: {sum(p.numel() for p in model.parameters()):,} parameters, "
           f"{model.cfg}")

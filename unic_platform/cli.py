@@ -567,7 +567,9 @@ def live(
             raise ConfigError(f"{transform}: not a JSON 4 x 4 rigid transform ({exc})") from None
     cfg = load_ingest_config(config)
     source = source_for(recording, cfg, settings, follow, ros)
-    estimator = ContactEstimator.load(run, resolve_device(device), backend)  # type: ignore[arg-type]
+    # run_live warms up every set of missing modalities, this one included
+    estimator = ContactEstimator.load(run, resolve_device(device), backend,  # type: ignore[arg-type]
+                                      warm_up=False)
     sinks: list = []
     server = None
     if web:

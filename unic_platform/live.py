@@ -63,7 +63,7 @@ from store.modalities import REFERENCE, modality
 from store.modalities import role as role_spec
 from store.preprocess import frame_rng
 from unic.heads import Prediction
-from unic.infer import ContactEstimator, InputError
+from unic.infer import ContactEstimator, InputError, rigid_transform
 
 __all__ = ["STAGES", "TOPICS", "Event", "FollowSource", "Frame", "FrameQueue", "LiveConfig",
            "LiveReport", "McapSink", "ReplaySource", "RerunSink", "Ros2Source", "Synchroniser",
@@ -705,6 +705,8 @@ def run_live(estimator: ContactEstimator, source: Source, sinks: Sequence[Sink],
     modalities is prepared first (a sensor may drop out mid-stream).
     """
     report = LiveReport()
+    if transform is not None:
+        transform = rigid_transform(transform)  # checked once, not on every frame
     estimator.warm_up(estimator.missing_sets())
     sync = Synchroniser(cfg, estimator.modalities, round(live.max_wait_ms * 1e6))
     queue = FrameQueue(live.queue, drop=source.speed > 0)
@@ -791,7 +793,9 @@ def _serve(estimator: ContactEstimator, frame: Frame, sinks: Sequence[Sink], epi
         report.rejected += 1
         return
     sampled_at = time.perf_counter()
-    pred = estimator.predict(points=points, sampled=True, transform=transform, **frame.values)
+    pred = estimator.predict(points=points, sampled=True, **frame.values)
+    if transform is not None:
+        pred = pred.transformed(transform)
     predicted_at = time.perf_counter()
     log_ns = frame.log_ns + round((predicted_at - frame.arrived) * 1e9)
     for sink in sinks:

@@ -216,8 +216,9 @@ def message_stamps(messages: list[LogMessage], where: str) -> np.ndarray:
         if bad is not None:
             raise DataError(f"{where}: message {bad} has {kind} {values[bad]} ns, outside "
                             f"0 to 2^63 - 1 ns")
-    _check_clock(np.array(header, np.int64), np.array(log, np.int64), where)
-    return effective_stamps(np.array(header, np.int64), np.array(log, np.int64))
+    header_ns, log_ns = np.array(header, np.int64), np.array(log, np.int64)
+    _check_clock(header_ns, log_ns, where)
+    return effective_stamps(header_ns, log_ns)
 
 
 def _check_clock(header: np.ndarray, log: np.ndarray, where: str) -> None:

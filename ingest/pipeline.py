@@ -458,9 +458,7 @@ class _Run:
             source, result, number = waiting.popleft()
             result.frames = self.spool.take(number, result.episode_id)
             self._write(source, result, sidecars)
-            del result
-        if not self.waiting:
-            self.spool.close()
+        self.spool.close()
 
     def _write(self, source: Source, result: _Outcome, sidecars: dict[str, _Sidecar]) -> None:
         """Add one outcome to the version (the parent's side of the recording's boundary); an

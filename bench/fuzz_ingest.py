@@ -68,16 +68,18 @@ class Mutant:
 # -- sources ---------------------------------------------------------------------------------
 
 
-def make_sources(work: Path) -> dict[str, Path]:
-    """Record the rig's tiny preset and derive every source kind from its VICTIM episode;
-    returns paths: ``rig`` (the recording folder), ``store`` (OTHER ingested), and one
-    recording path per source kind (sidecar beside it)."""
+def make_sources(work: Path, rig: Path | None = None) -> dict[str, Path]:
+    """Record the rig's tiny preset (seed 7) unless ``rig`` is such a recording already (only
+    read), and derive every source kind from its VICTIM episode; returns paths: ``rig`` (the
+    recording folder), ``store`` (OTHER ingested), and one recording path per source kind
+    (sidecar beside it)."""
     from ingest import ingest, load_ingest_config
     from record.sim import load_rig_config
     from record.sim.dataset import record_dataset
 
-    rig = work / "rig"
-    record_dataset(load_rig_config("tiny"), rig, seed=7, preset="tiny")
+    if rig is None:
+        rig = work / "rig"
+        record_dataset(load_rig_config("tiny"), rig, seed=7, preset="tiny")
     out: dict[str, Path] = {"rig": rig, "store": work / "store"}
     report = ingest(sorted(rig.glob(f"{OTHER}.*")), out["store"], load_ingest_config(),
                     workers=1)
@@ -669,13 +671,14 @@ class _Runner:
 
 
 def fuzz(count: int, seed: int = 0, limit_s: float = 60.0, work: Path | None = None,
-         only: set[str] | None = None) -> Iterator[tuple[Mutant, str, str]]:
+         only: set[str] | None = None, rig: Path | None = None
+         ) -> Iterator[tuple[Mutant, str, str]]:
     """Run ``count`` mutants of the catalogue (those named in ``only``, if given) in
-    ``work`` (default: a temporary folder); yields (mutant, outcome, detail) as they
-    finish."""
+    ``work`` (default: a temporary folder), from ``rig`` (see :func:`make_sources`); yields
+    (mutant, outcome, detail) as they finish."""
     with tempfile.TemporaryDirectory(prefix="unic-fuzz-") as tmp:
         base = work or Path(tmp)
-        sources = make_sources(base)
+        sources = make_sources(base, rig)
         t = truth(sources, base)
         runs = base / "runs"
         runs.mkdir()

@@ -23,9 +23,13 @@ def test_the_fast_subset_names_real_mutants():
 
 
 @pytest.fixture(scope="module")
-def outcomes(tmp_path_factory: pytest.TempPathFactory) -> dict[str, tuple[str, str]]:
+def outcomes(tiny_recording: Path, tmp_path_factory: pytest.TempPathFactory
+             ) -> dict[str, tuple[str, str]]:
+    """The fast subset's outcomes, from the session's tiny recording (the harness's own
+    source: the tiny preset at seed 7)."""
     work = tmp_path_factory.mktemp("fuzz")
-    return {m.name: (o, d) for m, o, d in fuzz(320, work=work, only=set(FAST))}
+    return {m.name: (o, d) for m, o, d in fuzz(320, work=work, only=set(FAST),
+                                               rig=tiny_recording)}
 
 
 def test_no_traceback_hang_or_lost_good_file(outcomes):

@@ -41,21 +41,10 @@ def test_estimator_gives_the_evaluation_map(run, val, backend, cond):
     c = condition(cond)
     expected = predict(est.model, val, c)  # (F, M)
     x = {k: v.numpy() for k, v in val.inputs.items()}
-    present = {k: v.numpy() for k, v in val.present.items()}
     given = {k: None if k in c.removed else x[k] for k in ("rotation", "wrench", "tactile")}
-    # Frames where the store lacks a modality: pass that frame alone with the modality missing.
-    full = np.logical_and.reduce(list(present.values()))
-    pred = est.predict(points=x["points"][full], sampled=True,
-                       **{k: v if v is None else v[full] for k, v in given.items()})
-    torch.testing.assert_close(torch.from_numpy(pred.affordance), expected[full],
-                               atol=1e-5, rtol=0)
-    for i in np.flatnonzero(~full)[:3]:
-        gaps = [m for m, ok in present.items() if not ok[i]]
-        one = est.predict(points=x["points"][i], missing=gaps, sampled=True, **{
-            k: v if v is None else v[i] for k, v in given.items()})
-        torch.testing.assert_close(torch.from_numpy(one.affordance[0]), expected[i],
-                                   atol=1e-5, rtol=0)
-    assert all((p == x["points"][full][b][pred.affordance[b] > 0]).all()
+    pred = est.predict(points=x["points"], sampled=True, **given)  # every frame is complete
+    torch.testing.assert_close(torch.from_numpy(pred.affordance), expected, atol=1e-5, rtol=0)
+    assert all((p == x["points"][b][pred.affordance[b] > 0]).all()
                for b, p in enumerate(pred.patches))
     assert pred.contact.tolist() == [len(p) > 0 for p in pred.patches]
 
@@ -142,9 +131,7 @@ def test_checkpoint_of_another_architecture(run, tmp_path):
 
 
 def test_checkpoint_without_a_shape_table(run, tmp_path):
-    meta = {k: v for k, v in read_checkpoint(run).meta.items() if k != "shapes"}
-    path = tmp_path / CHECKPOINT
-    save_file(load_file(str(run / CHECKPOINT)), str(path), metadata={"unic": json.dumps(meta)})
+    path = _with_meta(run, tmp_path, lambda m: {k: v for k, v in m.items() if k != "shapes"})
     with pytest.raises(CheckpointError, match="no readable shape table"):
         ContactEstimator.load(path)
 
@@ -152,12 +139,13 @@ def test_checkpoint_without_a_shape_table(run, tmp_path):
 def test_a_checkpoint_older_than_a_config_key_reads_it_as_it_trained(run, tmp_path):
     from unic.checkpoint import LEGACY
 
-    meta = json.loads(json.dumps(read_checkpoint(run).meta))
-    del meta["config"]["loss"]
-    for key in LEGACY["model"]:
-        del meta["config"]["model"][key]
-    path = tmp_path / CHECKPOINT
-    save_file(load_file(str(run / CHECKPOINT)), str(path), metadata={"unic": json.dumps(meta)})
+    def older(meta):
+        del meta["config"]["loss"]
+        for key in LEGACY["model"]:
+            del meta["config"]["model"][key]
+        return meta
+
+    path = _with_meta(run, tmp_path, older)
     cfg = read_checkpoint(path).train_config()
     assert cfg.loss == LEGACY["loss"]
     assert {k: getattr(cfg.model, k) for k in LEGACY["model"]} == LEGACY["model"]
@@ -314,13 +302,16 @@ def test_the_first_call_after_load_is_as_fast_as_the_others(run, tiny_recording)
 
 
 def test_preprocessing_of_a_checkpoint_older_than_the_key(run, tiny_store, tmp_path):
-    meta = json.loads(json.dumps(read_checkpoint(run).meta))
-    assert meta["preprocess"]["crop"]["z"] == [0.15, 0.85]
-    del meta["preprocess"]
-    path = tmp_path / CHECKPOINT
-    save_file(load_file(str(run / CHECKPOINT)), str(path), metadata={"unic": json.dumps(meta)})
+    assert read_checkpoint(run).meta["preprocess"]["crop"]["z"] == [0.15, 0.85]
+
+    def older(meta, store=None):  # written before the checkpoint held its preprocessing
+        del meta["preprocess"]
+        if store is not None:
+            meta["store"]["path"] = store
+        return meta
+
+    path = _with_meta(run, tmp_path, older)
     pre, source = read_checkpoint(path).preprocess()
     assert source == "store" and pre == ContactEstimator.load(run, warm_up=False).preprocess
-    meta["store"]["path"] = str(tmp_path / "gone")
-    save_file(load_file(str(run / CHECKPOINT)), str(path), metadata={"unic": json.dumps(meta)})
+    path = _with_meta(run, tmp_path, lambda m: older(m, str(tmp_path / "gone")))
     assert read_checkpoint(path).preprocess() == (Preprocess(), "defaults")

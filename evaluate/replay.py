@@ -25,6 +25,7 @@ import rerun.blueprint as rrb
 from matplotlib import colormaps
 
 from store.atomic import atomic_file
+from store.modalities import REFERENCE, role
 
 __all__ = ["SENSOR_OFFSET", "EpisodeReplay", "log_affordance", "view_coordinates",
            "write_replay"]
@@ -147,12 +148,12 @@ def _static(rec: rr.RecordingStream, replay: EpisodeReplay, tcp: bool) -> None:
     rec.log("/info", rr.TextDocument(
         f"episode {replay.episode_id}, method {replay.method}, all modalities"), static=True)
     for root in ("/predicted", "/true"):
-        rec.log(root, view_coordinates("camera_depth_optical_frame"), static=True)
+        rec.log(root, view_coordinates(role(REFERENCE).frame_id), static=True)
     if tcp:
         rec.log("/predicted/tcp/sensor", rr.Transform3D(translation=[0.0, 0.0, -SENSOR_OFFSET]),
-                view_coordinates("ft_sensor"), static=True)
+                view_coordinates(role("wrench").frame_id), static=True)
     else:
-        rec.log("/wrench/arrows", view_coordinates("ft_sensor"), static=True)
+        rec.log("/wrench/arrows", view_coordinates(role("wrench").frame_id), static=True)
     for kind, unit in (("force", "N"), ("torque", "N·m")):
         for axis in _AXES:
             rec.log(f"/wrench/{kind}/{axis}", rr.SeriesLines(names=f"{kind} {axis} ({unit})"),

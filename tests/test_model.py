@@ -109,18 +109,19 @@ def test_split_first_head_layer_equals_the_concatenation():
 
 def test_group_points_partitions_the_cloud_independent_of_order():
     xyz = torch.rand(2, 500, 3)
-    w = group_points(xyz, 6)  # (B, G, M)
+    w, cell = group_points(xyz, 6)  # (B, G, M), (B, M)
     assert w.shape == (2, 6, 500)
+    assert torch.equal(cell, w.argmax(1))
     assert torch.allclose(w.sum(-1), torch.ones(2, 6))  # each row averages its cell
     assert torch.equal((w > 0).sum(1), torch.ones(2, 500, dtype=torch.long))  # one cell/point
     perm = torch.randperm(500)
-    assert torch.allclose(w[:, :, perm], group_points(xyz[:, perm], 6))
+    assert torch.allclose(w[:, :, perm], group_points(xyz[:, perm], 6)[0])
 
 
 @pytest.mark.parametrize("pool", ["mean", "max"])
 def test_a_cloud_of_few_distinct_points_gives_a_finite_map(pool):
     xyz = torch.tensor([[0.1, 0.0, 0.5], [0.0, 0.1, 0.5]]).repeat(1, 512, 1)  # 2 distinct
-    w = group_points(xyz, 8)
+    w, _ = group_points(xyz, 8)
     assert torch.isfinite(w).all() and w.sum(-1).max() == 1  # empty cells average nothing
     model = UNIC(ModelConfig(point_pool=pool), SHAPES).eval()
     with torch.no_grad():
@@ -128,6 +129,20 @@ def test_a_cloud_of_few_distinct_points_gives_a_finite_map(pool):
         x["inputs"]["points"] = xyz
         out = run(model, x)
     assert torch.isfinite(out).all()
+
+
+@pytest.mark.parametrize("distinct", [1024, 5])
+def test_mean_pooling_before_the_last_layer_is_the_mean_of_the_point_features(distinct):
+    # The encoder pools its hidden features and applies the MLP's last layer to the T cells;
+    # by linearity that must be the paper's mean over each cell of the M points' features,
+    # empty cells (a cloud of 5 distinct points, 16 cells) included.
+    enc = UNIC(ModelConfig(), SHAPES).encoders["points"]
+    xyz = torch.rand(2, distinct, 3).repeat(1, 1024 // distinct + 1, 1)[:, :1024]
+    w, cell = group_points(xyz, enc.tokens)
+    centres = w @ xyz
+    local = xyz - torch.gather(centres, 1, cell[..., None].expand(-1, -1, 3))
+    want = enc.proj(w @ enc.point_mlp(local)) + enc.where(centres)
+    assert torch.allclose(enc(xyz), want, atol=1e-5)
 
 
 @pytest.mark.parametrize("bad", [{"width": 30, "heads": 4}, {"mask_ratio": 1.0},

@@ -121,7 +121,9 @@ class SamplingHead(Head):
 
     def forward(self, g: Tensor, xyz: Tensor, norm: Normalize) -> Tensor:
         h = self.global_in(g)[:, None, :] + self.point_in(xyz)  # (B, M, H)
-        out = self.mlp(F.relu(h)).squeeze(-1)  # (B, M)
+        # The per-point layers on (B * M, H): 2-D products, which ONNX Runtime fuses with
+        # their biases (bench.model_latency).
+        out = self.mlp(F.relu(h).flatten(0, 1)).view(xyz.shape[:2])  # (B, M)
         return out if self.training else out.clamp(-1.0, 1.0)
 
     def loss(self, out: Tensor, labels: Tensor, targets: Mapping[str, Tensor],

@@ -231,13 +231,34 @@ class ContactEstimator:
         return lambda values, batch: traced(*self._torch_args(module, values, batch))
 
     def _onnx(self, skip: tuple[str, ...]) -> Runner:
-        """The model exported by ``torch.export`` to ONNX (batch size dynamic, ``present`` an
-        input) in ONNX Runtime: batches in a session with torch's thread count, single frames
-        in a session of one thread (see :func:`_ort_session`)."""
+        """The model exported by ``torch.export`` to ONNX (``present`` an input) in ONNX
+        Runtime: single frames in a graph of static batch 1 in a session of one thread, batches
+        in a graph of dynamic batch size in a session of torch's thread count, exported on the
+        first batch (see :func:`_ort_session`)."""
         module = Skipping(self.model, ()).eval()
-        names = [*module.used, "present"]
-        example = self._torch_args(module, self._example(2), 2)  # batch 1 would be fixed
+        shapes, sessions = self.model.shapes, {}
+        sessions[1] = _ort_session(self._export(module, dynamic=False), 1)
+
+        def run(values: dict[str, np.ndarray], batch: int) -> Tensor:
+            feed = {n: values[n] if n in values else np.zeros((batch, *shapes[n]), np.float32)
+                    for n in module.used}
+            feed["present"] = np.repeat(np.array([[n in values for n in module.used]]), batch,
+                                        axis=0)  # (B, K)
+            key = 1 if batch == 1 else 0
+            if key not in sessions:
+                sessions[0] = _ort_session(self._export(module, dynamic=True),
+                                           torch.get_num_threads())
+            return torch.from_numpy(sessions[key].run(None, feed)[0])
+
+        return run
+
+    def _export(self, module: Skipping, dynamic: bool) -> bytes:
+        """``module`` as a serialised ONNX graph, of dynamic batch size or of batch 1 (whose
+        static shapes let ONNX Runtime fold and fuse more: 0.1 ms of a frame's 1.2 ms)."""
+        example = self._torch_args(module, self._example(2 if dynamic else 1),
+                                   2 if dynamic else 1)  # an example of batch 1 fixes it
         batch = torch.export.Dim("batch", min=1, max=4096)
+        dims = (tuple({0: batch} for _ in example),) if dynamic else None
         # The exporter's notes ("torchvision is not installed", onnx_ir's hundreds of INFO
         # lines on merged initialisers) are not the user's: errors only, during the export.
         loggers = [logging.getLogger(n) for n in ("torch.onnx", "onnx_ir", "onnxscript")]
@@ -247,27 +268,14 @@ class ContactEstimator:
         try:
             with warnings.catch_warnings(), torch.no_grad():
                 warnings.simplefilter("ignore")
-                program = torch.onnx.export(module, example, dynamo=True, input_names=names,
+                program = torch.onnx.export(module, example, dynamo=True,
+                                            input_names=[*module.used, "present"],
                                             output_names=["out"], verbose=False,
-                                            dynamic_shapes=(tuple({0: batch} for _ in example),))
+                                            dynamic_shapes=dims)
         finally:
             for lg, level in zip(loggers, levels, strict=True):
                 lg.setLevel(level)
-        graph = program.model_proto.SerializeToString()
-        single = _ort_session(graph, 1)
-        many = _ort_session(graph, torch.get_num_threads()) if torch.get_num_threads() > 1 \
-            else single
-        shapes = self.model.shapes
-
-        def run(values: dict[str, np.ndarray], batch: int) -> Tensor:
-            feed = {n: values[n] if n in values else np.zeros((batch, *shapes[n]), np.float32)
-                    for n in module.used}
-            feed["present"] = np.repeat(np.array([[n in values for n in module.used]]), batch,
-                                        axis=0)  # (B, K)
-            session = single if batch == 1 else many
-            return torch.from_numpy(session.run(None, feed)[0])
-
-        return run
+        return program.model_proto.SerializeToString()
 
     def _example(self, batch: int) -> dict[str, np.ndarray]:
         """``batch`` copies of the synthetic frame, sampled: what tracing and export see."""

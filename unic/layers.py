@@ -64,10 +64,14 @@ def farthest_points(xyz: Tensor, count: int, first: Tensor,
     ones repeat). Shared by the point encoder's cells and the end-to-end targets.
     """
     rows = torch.arange(xyz.shape[0], device=xyz.device)
-    nearest = torch.full_like(xyz[..., 0], math.inf)  # (B, M) distance to the chosen set
+    # The distances run on the coordinate planes (B, 3, M): the same sums as on (B, M, 3),
+    # but the elementwise operators broadcast along M, not along an axis of length 3, which
+    # in ONNX Runtime halves the cost of this loop (bench.model_latency).
+    planes = xyz.transpose(1, 2).contiguous()  # (B, 3, M)
+    nearest = torch.full_like(planes[:, 0], math.inf)  # (B, M) distance to the chosen set
     pick, chosen = first, []
     for _ in range(count):
         chosen.append(xyz[rows, pick])  # (B, 3)
-        nearest = torch.minimum(nearest, (xyz - chosen[-1][:, None]).square().sum(-1))
+        nearest = torch.minimum(nearest, (planes - chosen[-1][..., None]).square().sum(1))
         pick = (nearest if allowed is None else nearest.masked_fill(~allowed, -1.0)).argmax(1)
     return torch.stack(chosen, 1)

@@ -115,13 +115,14 @@ class ModelConfig:
             raise ValueError("pointnet and head_hidden need at least one positive width")
 
 
-def group_points(xyz: Tensor, groups: int) -> Tensor:
-    """Split each cloud into ``groups`` downsampled subsets; returns weights (B, groups, M).
+def group_points(xyz: Tensor, groups: int) -> tuple[Tensor, Tensor]:
+    """Split each cloud into ``groups`` downsampled subsets: weights (B, groups, M) and each
+    point's subset (B, M).
 
     The subsets are the Voronoi cells of ``groups`` farthest-point-sampled centres (the first
     centre is the point farthest from the centroid, so the result does not depend on the order
-    of the points). Row g of the result averages over cell g: ``weights @ features`` is the mean
-    feature of each cell. Computed without gradient; ``xyz`` is (B, M, 3).
+    of the points). Row g of the weights averages over cell g: ``weights @ features`` is the
+    mean feature of each cell. Computed without gradient; ``xyz`` is (B, M, 3).
     """
     with torch.no_grad():
         first = (xyz - xyz.mean(1, keepdim=True)).square().sum(-1).argmax(1)  # (B,)
@@ -130,7 +131,7 @@ def group_points(xyz: Tensor, groups: int) -> Tensor:
         onehot = F.one_hot(cell, groups).to(xyz.dtype).transpose(1, 2)  # (B, G, M)
         # A cell can be empty only when the cloud has fewer than G distinct points (padding):
         # it then averages nothing (a zero token) rather than 0 / 0.
-        return onehot / onehot.sum(-1, keepdim=True).clamp_min(1)
+        return onehot / onehot.sum(-1, keepdim=True).clamp_min(1), cell
 
 
 class PointEncoder(nn.Module):
@@ -151,19 +152,26 @@ class PointEncoder(nn.Module):
         self.where = mlp(3, cfg.width, cfg.width)
 
     def forward(self, xyz: Tensor) -> Tensor:
-        weights = group_points(xyz, self.tokens)  # (B, T, M), rows average over a cell
+        weights, cell = group_points(xyz, self.tokens)  # (B, T, M) rows average a cell; (B, M)
         centres = weights @ xyz  # (B, T, 3)
-        cell = weights.argmax(1)  # (B, M) the cell of each point
         local = xyz - torch.gather(centres, 1, cell[..., None].expand(-1, -1, 3))  # (B, M, 3)
-        features = self.point_mlp(local)  # (B, M, C)
+        *hidden, last = self.point_mlp
+        h = local.flatten(0, 1)  # (B * M, 3): 2-D products, fused with their biases in ONNX
+        for layer in hidden:
+            h = layer(h)
+        h = h.view(*xyz.shape[:2], -1)  # (B, M, C')
         if self.pool == "max":
+            features = last(h)  # (B, M, C)
             index = cell[..., None].expand(-1, -1, features.shape[-1])  # (B, M, C)
             pooled = features.new_full((xyz.shape[0], self.tokens, features.shape[-1]),
                                        -math.inf).scatter_reduce(1, index, features, "amax")
             # An empty cell (padding) pools nothing, a zero feature as the mean gives.
             pooled = torch.where(weights.sum(-1, keepdim=True) > 0, pooled, 0.0)
         else:
-            pooled = weights @ features  # (B, T, C)
+            # The mean commutes with the last (linear) layer: W (weights @ h) + b (weights @ 1)
+            # is weights @ (W h + b), computed on T cells instead of M points (an empty cell's
+            # row of weights is 0, so it stays a zero feature).
+            pooled = F.linear(weights @ h, last.weight) + weights.sum(-1, keepdim=True) * last.bias
         return self.proj(pooled) + self.where(centres)  # (B, T, D)
 
 

@@ -18,7 +18,7 @@ from ingest.formats import FORMATS
 from ingest.formats.base import Log, LogMessage
 from store.errors import DataError
 
-__all__ = ["Recording", "read_recording"]
+__all__ = ["Recording", "check_type", "read_recording"]
 
 
 @dataclass
@@ -50,7 +50,7 @@ def read_recording(path: Path, kind: str, cfg: IngestConfig, start_ns: int | Non
             role = roles.get(m.topic)
             if role is not None:
                 if role not in rec.msgtypes:
-                    _check(path, cfg, role, m.topic, m.msgtype)
+                    check_type(path, cfg, role, m.topic, m.msgtype)
                     rec.msgtypes[role] = m.msgtype
                 rec.messages[role].append(m)
             if m.topic in aux:
@@ -89,7 +89,9 @@ def _latched(log: Log, rec: Recording, cfg: IngestConfig, start_ns: int) -> None
         rec.aux[info] = [last] if last is not None else []
 
 
-def _check(path: Path, cfg: IngestConfig, role: str, topic: str, msgtype: str) -> None:
+def check_type(path: Path, cfg: IngestConfig, role: str, topic: str, msgtype: str) -> None:
+    """Refuse ``msgtype`` on ``topic`` where ``role`` has no decoder for it (a field path in
+    ``cfg`` takes any type): one :class:`DataError` naming the file and the types expected."""
     if decoder(role, msgtype, cfg) is None:
         known = " or ".join(repr(t) for t in decoders(role)) or "none"
         raise DataError(f"{path}: topic {topic} ({role}) carries {msgtype!r}, expected "

@@ -226,7 +226,11 @@ NETFT = {
 }
 
 
-def _netft_log(path: Path) -> tuple[dict, np.ndarray, np.ndarray]:
+NETFT_FIELDS = {"wrench": {"force": "reading.force", "torque": "reading.torque"}}
+"""Where the wrench is in a ``Reading`` (the ``[fields]`` of a lab's ingest config)."""
+
+
+def netft_log(path: Path) -> tuple[dict, np.ndarray, np.ndarray]:
     log = LabLog()
     log.register(NETFT)
     truth = contact_streams(log, 5, np.random.default_rng(5), skip=("wrench",))
@@ -243,9 +247,8 @@ def _netft_log(path: Path) -> tuple[dict, np.ndarray, np.ndarray]:
 
 
 def test_a_vendor_ft_message_at_500_hz_is_averaged_over_the_camera_period(tmp_path: Path):
-    truth, stamps, values = _netft_log(tmp_path / "logs" / "netft-001")
-    mapping = {"topics": {"wrench": "/netft/raw"},
-               "fields": {"wrench": {"force": "reading.force", "torque": "reading.torque"}}}
+    truth, stamps, values = netft_log(tmp_path / "logs" / "netft-001")
+    mapping = {"topics": {"wrench": "/netft/raw"}, "fields": NETFT_FIELDS}
     report, f = _ingest([tmp_path / "logs"], tmp_path / "store", **mapping,
                         sync={"streams": {"wrench": {"policy": "mean", "rate_hz": 500}}})
     assert report.ok and report.warnings == [], (report.failed, report.warnings)

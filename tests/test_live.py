@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -21,6 +22,7 @@ from ingest.episode import process_recording
 from store import open_store
 from store.contract import EPISODE_METADATA
 from store.errors import ConfigError
+from tests.test_ingest_rigs import NETFT_FIELDS, netft_log
 from tests.test_record_cli import unic
 from unic_platform.live import (
     TOPICS,
@@ -94,9 +96,11 @@ def test_live_replays_a_recording_as_its_stored_frames(run, est, tiny_recording,
     assert clouds[TOPICS["affordance"]] == clouds[TOPICS["patch"]] == len(stored)
 
 
-def _grow(source: Path, target: Path, rate_hz: float, finished: list[float]) -> None:
+def _grow(source: Path, target: Path, rate_hz: float, finished: list[float],
+          rename: Callable[[str], str] = str) -> None:
     """Copy ``source`` into ``target`` message by message, unchunked and flushed, as a recorder
-    writes; clouds at ``rate_hz``. Appends the time it finished to ``finished``."""
+    writes; clouds at ``rate_hz``; schema names through ``rename``. Appends the time it
+    finished to ``finished``."""
     with source.open("rb") as fh:
         reader = make_reader(fh)
         metadata = [m for m in reader.iter_metadata() if m.name == EPISODE_METADATA]
@@ -110,8 +114,8 @@ def _grow(source: Path, target: Path, rate_hz: float, finished: list[float]) -> 
         channels: dict[int, int] = {}
         for schema, channel, message in messages:
             if schema.id not in schemas:
-                schemas[schema.id] = writer.register_schema(schema.name, schema.encoding,
-                                                            schema.data)
+                schemas[schema.id] = writer.register_schema(rename(schema.name),
+                                                            schema.encoding, schema.data)
             if channel.id not in channels:
                 channels[channel.id] = writer.register_channel(
                     channel.topic, channel.message_encoding, schemas[schema.id])
@@ -156,6 +160,32 @@ def test_live_follows_a_growing_mcap_file(est, tiny_recording, tiny_store, tmp_p
         if "ViewCoordinates:xyz" in batch.schema.names:  # the cloud's optical frame: RDF
             assert batch.column("ViewCoordinates:xyz").to_pylist()[0][0] == [3, 2, 5]
     assert "/frame" in rows and rows["/frame/cloud"] == rows["/latency/total"] == report.served
+
+
+def test_following_a_file_reads_it_as_a_replay_does(tmp_path):
+    # A lab's log as some exporters write it: a vendor F/T message read through [fields], and
+    # schema names in the ROS 1 style (pkg/Type). Followed, it must give the replay's events
+    # and the same synchronised frames.
+    netft_log(tmp_path / "netft-001")
+    target = tmp_path / "growing.mcap"
+    _grow(sorted((tmp_path / "netft-001").glob("*.mcap"))[0], target, 1e4, [],
+          rename=lambda name: name.replace("/msg/", "/"))
+    cfg = load_ingest_config(overrides={"topics": {"wrench": "/netft/raw"},
+                                        "fields": NETFT_FIELDS})
+    followed = list(FollowSource(target, cfg, idle_s=1.0))
+    replayed = ReplaySource(target, cfg, 0).events
+    assert [(e.role, e.msgtype, e.log_ns) for e in followed] == \
+        [(e.role, e.msgtype, e.log_ns) for e in replayed]
+    assert {e.msgtype for e in followed if e.role == "wrench"} == {"ati_netft/msg/Reading"}
+
+    def frames(events: list) -> list[np.ndarray]:
+        sync = Synchroniser(cfg, ("points", "wrench"), 0)
+        out = [f for e in events for f in sync.push(e, 0.0)] + sync.flush()
+        return [f.values["wrench"] for f in out]
+
+    ours, theirs = frames(followed), frames(replayed)
+    assert len(ours) == 5 and all(w is not None for w in ours)
+    np.testing.assert_array_equal(np.stack(ours), np.stack(theirs))
 
 
 def test_frames_faster_than_the_model_are_dropped_and_counted(est, tiny_recording, tmp_path):

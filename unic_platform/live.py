@@ -52,7 +52,9 @@ import numpy as np
 from evaluate.replay import log_affordance, view_coordinates
 from ingest.config import IngestConfig
 from ingest.decoders import QUATERNIONS, Context, decoder, decoders, stamp_ns
-from ingest.reader import read_recording
+from ingest.formats.base import normalise_type
+from ingest.formats.mcap import decode_message
+from ingest.reader import check_type, read_recording
 from ingest.sources import discover
 from ingest.sync import resample
 from record.annotation import recording_stem
@@ -201,7 +203,7 @@ class FollowSource:
                             self.episode_id = rec.metadata.get("episode_id", self.episode_id)
                         elif isinstance(rec, Message) and rec.channel_id in channels:
                             role, msgtype, decode = channels[rec.channel_id]
-                            yield Event(role, msgtype, rec.log_time, decode(rec.data))
+                            yield Event(role, msgtype, rec.log_time, decode(rec))
                         elif isinstance(rec, Footer):
                             return
                 except EndOfFile:  # the footer's closing magic is not there yet
@@ -211,19 +213,13 @@ class FollowSource:
                         return
                     time.sleep(self.poll_s)
 
-    def _channel(self, channel: Any, schema: Any) -> tuple[str, str, Callable[[bytes], Any]]:
-        from mcap_ros2.decoder import DecoderFactory
-
+    def _channel(self, channel: Any, schema: Any) -> tuple[str, str, Callable[[Any], Any]]:
+        """The role, type and decoder of a mapped channel, checked and decoded as ingest's
+        reader does (``pkg/Type`` names normalised, ``[fields]`` roles of any type)."""
         role = self.cfg.role_of()[channel.topic]
-        if decoder(role, schema.name) is None:
-            known = " or ".join(repr(t) for t in decoders(role)) or "none"
-            raise DataError(f"{self.path}: topic {channel.topic} ({role}) carries "
-                            f"{schema.name!r}, expected {known}")
-        decode = DecoderFactory().decoder_for(channel.message_encoding, schema)
-        if decode is None:
-            raise DataError(f"{self.path}: topic {channel.topic}: no decoder for message "
-                            f"encoding {channel.message_encoding!r}")
-        return role, schema.name, decode
+        msgtype = normalise_type(schema.name)
+        check_type(self.path, self.cfg, role, channel.topic, msgtype)
+        return role, msgtype, lambda rec: decode_message(self.path, schema, channel, rec).msg
 
 
 def _complete_records(buffer: bytes) -> tuple[bytes, bytes]:

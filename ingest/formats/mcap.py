@@ -28,7 +28,7 @@ from ingest.formats.base import Log, LogFormat, LogMessage, normalise_type, regi
 from store.contract import EPISODE_METADATA, MESSAGE_ENCODING, PROFILE, SCHEMA_ENCODING
 from store.errors import DataError
 
-__all__ = ["McapLog"]
+__all__ = ["McapLog", "decode_message"]
 
 
 @functools.lru_cache(maxsize=64)
@@ -39,6 +39,24 @@ def _decoder(msgtype: str, definition: bytes) -> Callable[[bytes], Any]:
     decoder = DecoderFactory().decoder_for(MESSAGE_ENCODING, schema)
     assert decoder is not None
     return decoder
+
+
+def decode_message(path: Path, schema: Schema, channel: Channel, message: Message) -> LogMessage:
+    """``message`` of ``channel`` decoded (its type name in ``pkg/msg/Type`` form); a foreign
+    encoding or bytes that do not decode are a :class:`DataError` naming ``path``. Shared by
+    the reader and ``unic live``'s follow mode, so that both read a file alike."""
+    if channel.message_encoding != MESSAGE_ENCODING:
+        raise DataError(f"{path}: topic {channel.topic} has message encoding "
+                        f"{channel.message_encoding!r}, expected {MESSAGE_ENCODING!r}")
+    if schema.encoding != SCHEMA_ENCODING:
+        raise DataError(f"{path}: topic {channel.topic} has schema encoding "
+                        f"{schema.encoding!r}, expected {SCHEMA_ENCODING!r}")
+    try:
+        msg = _decoder(schema.name, schema.data)(message.data)
+    except Exception as exc:  # the dynamic decoder raises whatever the bytes provoke
+        raise DataError(f"{path}: a message on {channel.topic} does not decode as "
+                        f"{schema.name} ({type(exc).__name__}: {exc})") from None
+    return LogMessage(channel.topic, normalise_type(schema.name), message.log_time, msg)
 
 
 class McapLog(Log):
@@ -151,7 +169,7 @@ class McapLog(Log):
                         raise DataError(f"{self.path}: message on unknown channel "
                                         f"{rec.channel_id}")
                     if ch.topic in wanted:
-                        yield self._decode(schemas[ch.schema_id], ch, rec)
+                        yield decode_message(self.path, schemas[ch.schema_id], ch, rec)
                 elif isinstance(rec, Header) and rec.profile != PROFILE:
                     raise DataError(f"{self.path}: MCAP profile is {rec.profile!r}, expected "
                                     f"{PROFILE!r}")
@@ -174,22 +192,7 @@ class McapLog(Log):
                                                          ending_at=end_ns):
                 if schema is None:
                     raise DataError(f"{self.path}: topic {ch.topic} has no schema")
-                yield self._decode(schema, ch, rec)
-
-    def _decode(self, schema: Schema, ch: Channel, rec: Message) -> LogMessage:
-        if ch.message_encoding != MESSAGE_ENCODING:
-            raise DataError(f"{self.path}: topic {ch.topic} has message encoding "
-                            f"{ch.message_encoding!r}, expected {MESSAGE_ENCODING!r}")
-        if schema.encoding != SCHEMA_ENCODING:
-            raise DataError(f"{self.path}: topic {ch.topic} has schema encoding "
-                            f"{schema.encoding!r}, expected {SCHEMA_ENCODING!r}")
-        try:
-            msg = _decoder(schema.name, schema.data)(rec.data)
-        except Exception as exc:  # the dynamic decoder raises whatever the bytes provoke
-            raise DataError(f"{self.path}: a message on {ch.topic} does not decode as "
-                            f"{schema.name} ({type(exc).__name__}: {exc})") from None
-        return LogMessage(ch.topic, normalise_type(schema.name), rec.log_time, msg)
-
+                yield decode_message(self.path, schema, ch, rec)
 
 class _Faults:
     """Turn the ``mcap`` reader's errors into one-line :class:`DataError` naming the file."""

@@ -15,11 +15,12 @@ takes clouds that are already the model's M points (a store's frames). Inputs ar
 a wrong shape, NaN or infinity is an :class:`InputError` naming the input and the expected
 shape, never a wrong map.
 
-Backends (``backend=``): ``onnx`` (the default on the CPU) exports the model once with
-``torch.export`` to ONNX and runs it in ONNX Runtime, one graph for every set of missing
-modalities (they are an input); ``trace`` runs a frozen TorchScript trace per set of missing
-modalities with their encoders left out (deprecated by torch 2.13; the default on a GPU);
-``eager`` runs the model itself, the reference. All give the eager map to float rounding
+Backends (``backend=``): ``onnx`` (the default on the CPU) exports the model with
+``torch.export`` to ONNX (a graph of batch 1 at load, one of any batch size on the first
+batch) and runs it in ONNX Runtime, one graph for every set of missing modalities (they are an
+input); ``trace`` runs a frozen TorchScript trace per set of missing modalities with their
+encoders left out (deprecated by torch 2.13; the default on a GPU); ``eager`` runs the model
+itself, the reference. All give the eager map to float rounding
 (tested). See docs/model.md for the latency figures.
 """
 
@@ -236,19 +237,19 @@ class ContactEstimator:
         in a graph of dynamic batch size in a session of torch's thread count, exported on the
         first batch (see :func:`_ort_session`)."""
         module = Skipping(self.model, ()).eval()
-        shapes, sessions = self.model.shapes, {}
-        sessions[1] = _ort_session(self._export(module, dynamic=False), 1)
+        shapes = self.model.shapes
+        single = _ort_session(self._export(module, dynamic=False), 1)
+        batched: list[Any] = []  # its session, made on the first batch
 
         def run(values: dict[str, np.ndarray], batch: int) -> Tensor:
             feed = {n: values[n] if n in values else np.zeros((batch, *shapes[n]), np.float32)
                     for n in module.used}
             feed["present"] = np.repeat(np.array([[n in values for n in module.used]]), batch,
                                         axis=0)  # (B, K)
-            key = 1 if batch == 1 else 0
-            if key not in sessions:
-                sessions[0] = _ort_session(self._export(module, dynamic=True),
-                                           torch.get_num_threads())
-            return torch.from_numpy(sessions[key].run(None, feed)[0])
+            if batch > 1 and not batched:
+                batched.append(_ort_session(self._export(module, dynamic=True),
+                                            torch.get_num_threads()))
+            return torch.from_numpy((single if batch == 1 else batched[0]).run(None, feed)[0])
 
         return run
 
@@ -330,10 +331,10 @@ class ContactEstimator:
 def _ort_session(graph: bytes, threads: int) -> Any:
     """An ONNX Runtime session of ``graph`` on the CPU with ``threads`` intra-op threads.
 
-    One frame's forward is bound by per-operator overhead (about 330 small nodes): a second
-    thread gains 3 % there (1.61 against 1.65 ms), while its spin-waiting between operators
+    One frame's forward is bound by per-operator overhead (about 350 small nodes): a second
+    thread gains 13 % there (1.06 against 1.22 ms), while its spin-waiting between operators
     takes a core from the robot program beside it (``bench.live_latency``: p99 31.4 against
-    29.0 ms). A batch of 64 gains 1.7x from it (0.75 against 1.28 ms a frame). Measured in
+    29.0 ms). A batch of 64 gains 1.3x from it (0.73 against 0.93 ms a frame). Measured in
     docs/model.md, "Latency".
     """
     import onnxruntime as ort

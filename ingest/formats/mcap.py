@@ -194,6 +194,7 @@ class McapLog(Log):
                     raise DataError(f"{self.path}: topic {ch.topic} has no schema")
                 yield decode_message(self.path, schema, ch, rec)
 
+
 class _Faults:
     """Turn the ``mcap`` reader's errors into one-line :class:`DataError` naming the file."""
 

@@ -31,6 +31,7 @@ from unic_platform.live import (
     McapSink,
     ReplaySource,
     RerunSink,
+    Ros2Source,
     Synchroniser,
     run_live,
 )
@@ -234,3 +235,8 @@ def test_live_refuses_what_it_cannot_synchronise_online(tmp_path):
     config.write_text('[transforms.ee_pose]\nparent = "base_link"\nchild = "tool0"\n')
     with pytest.raises(ConfigError, match="ee_pose: read from TF"):
         Synchroniser(load_ingest_config(config), ("points", "rotation"), max_wait_ns=1)
+    # a lab's own message type, read through [fields]: a subscription cannot name it
+    cfg = load_ingest_config(overrides={"topics": {"wrench": "/netft/raw"},
+                                        "fields": NETFT_FIELDS})
+    with pytest.raises(ConfigError, match=r"wrench: read through \[fields\]"):
+        Ros2Source(cfg)

@@ -241,6 +241,11 @@ class Ros2Source:
     by ``mcap_ros2`` from the type's definition, as a recording's would be."""
 
     def __init__(self, cfg: IngestConfig, episode_id: str = ""):
+        if cfg.fields:  # a subscription needs the message type, which [fields] leaves open
+            role = sorted(cfg.fields)[0]
+            raise ConfigError(f"{role}: read through [fields] (a message type of the lab's); "
+                              "--ros subscribes with the platform's types only, not yet with "
+                              "these: record the topic and replay or --follow the log")
         try:
             import rclpy  # noqa: F401
         except ImportError:

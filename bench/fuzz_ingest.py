@@ -38,7 +38,7 @@ import shutil
 import struct
 import tempfile
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Collection, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -116,8 +116,14 @@ Payload = Callable[[str, int, int, bytes], list[tuple[int, bytes]]]
 def rewrite(src: Path, dst: Path, payload: Payload | None = None,
             schema_text: dict[str, bytes] | None = None, metadata: dict[str, str] | None = None,
             drop_metadata: bool = False, encoding: str = "cdr", profile: str = "ros2",
-            writer: dict[str, Any] | None = None) -> None:
-    """Copy the MCAP ``src`` to ``dst`` record by record, changing what is asked."""
+            writer: dict[str, Any] | None = None, drop: Collection[str] = (),
+            retype: Callable[[str, str], str] | None = None,
+            pace: Callable[[str], None] | None = None) -> None:
+    """Copy the MCAP ``src`` to ``dst`` message by message, changing what is asked: messages
+    (``payload``), schema texts per topic, episode metadata entries (or none), the message
+    encoding, the profile, the writer's options (``use_chunking``, ``enable_crcs``, ...), topics
+    left out (``drop``), schema names (``retype(topic, name)``). ``pace(topic)`` is called after
+    each message, written and flushed: a recorder's pace, for a reader following the file."""
     from mcap.reader import make_reader
     from mcap.writer import Writer
 
@@ -131,9 +137,12 @@ def rewrite(src: Path, dst: Path, payload: Payload | None = None,
         channels: dict[int, int] = {}
         counts: collections.Counter[str] = collections.Counter()
         for schema, ch, msg in reader.iter_messages():
+            if ch.topic in drop:
+                continue
             if ch.id not in channels:
+                name = retype(ch.topic, schema.name) if retype else schema.name
                 text = (schema_text or {}).get(ch.topic, schema.data)
-                sid = w.register_schema(schema.name, schema.encoding, text)
+                sid = w.register_schema(name, schema.encoding, text)
                 channels[ch.id] = w.register_channel(ch.topic, encoding, sid)
             k = counts[ch.topic]
             counts[ch.topic] += 1
@@ -141,6 +150,9 @@ def rewrite(src: Path, dst: Path, payload: Payload | None = None,
                 (msg.log_time, msg.data)]
             for log_ns, data in out_msgs:
                 w.add_message(channels[ch.id], log_ns, data, msg.publish_time)
+            if pace is not None:
+                out.flush()
+                pace(ch.topic)
         w.finish()
 
 

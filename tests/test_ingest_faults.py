@@ -15,9 +15,8 @@ from pathlib import Path
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
-from mcap.reader import make_reader
-from mcap.writer import Writer
 
+from bench.fuzz_ingest import rewrite
 from ingest import ingest, load_ingest_config
 from ingest.pipeline import _attempt
 from ingest.sources import Source, hash_files
@@ -49,38 +48,23 @@ def _one_failure(data: Path, tmp_path: Path, bad: Path, problem: str, **cfg) -> 
     assert problem in failure.message, failure.message
 
 
-def _rewrite(src: Path, dst: Path, profile: str = "ros2", encoding: str = "cdr",
-             drop: tuple[str, ...] = (), retype: dict[str, str] | None = None,
-             schema_text: dict[str, bytes] | None = None,
+def _rewrite(src: Path, dst: Path, retype: dict[str, str] | None = None,
              log_time: Callable[[str, int, int], int] | None = None,
              payload: Callable[[str, int, bytes], bytes] | None = None,
+             profile: str = "ros2", encoding: str = "cdr", drop: tuple[str, ...] = (),
+             schema_text: dict[str, bytes] | None = None,
              metadata: dict[str, str] | None = None, **options: bool) -> None:
-    """Copy ``src`` message by message with another profile, message encoding, without some
-    topics, with some topics' schema names or texts changed, or with log times or payloads
-    changed (``log_time(topic, k, log_ns)``, ``payload(topic, k, data)`` of message k of a
-    topic); episode metadata kept, or its entries ``metadata`` changed; ``options`` go to
-    the MCAP writer (``use_chunking``, ``enable_crcs``, ``enable_data_crcs``)."""
-    retype, schema_text = retype or {}, schema_text or {}
-    with src.open("rb") as fh, dst.open("wb") as out:
-        reader = make_reader(fh)
-        writer = Writer(out, **options)
-        writer.start(profile=profile)
-        for m in reader.iter_metadata():
-            writer.add_metadata(m.name, {**m.metadata, **(metadata or {})})
-        channels: dict[int, int] = {}
-        counts: dict[str, int] = {}
-        for schema, ch, msg in reader.iter_messages():
-            if ch.topic in drop:
-                continue
-            if ch.id not in channels:
-                sid = writer.register_schema(retype.get(ch.topic, schema.name), schema.encoding,
-                                             schema_text.get(ch.topic, schema.data))
-                channels[ch.id] = writer.register_channel(ch.topic, encoding, sid)
-            k = counts[ch.topic] = counts.get(ch.topic, -1) + 1
-            stamp = log_time(ch.topic, k, msg.log_time) if log_time else msg.log_time
-            data = payload(ch.topic, k, msg.data) if payload else msg.data
-            writer.add_message(channels[ch.id], stamp, data, msg.publish_time)
-        writer.finish()
+    """``bench.fuzz_ingest.rewrite`` of ``src``, its sidecar copied beside ``dst``: some
+    topics' schema names changed (``retype``), log times or payloads changed apart
+    (``log_time(topic, k, log_ns)``, ``payload(topic, k, data)`` of message k of a topic);
+    ``options`` go to the MCAP writer (``use_chunking``, ``enable_crcs``, ...)."""
+    def change(topic: str, k: int, log_ns: int, data: bytes) -> list[tuple[int, bytes]]:
+        return [(log_time(topic, k, log_ns) if log_time else log_ns,
+                 payload(topic, k, data) if payload else data)]
+
+    rewrite(src, dst, change if log_time or payload else None, schema_text, metadata,
+            encoding=encoding, profile=profile, writer=options, drop=drop,
+            retype=(lambda topic, name: retype.get(topic, name)) if retype else None)
     shutil.copy(sidecar_path(src), sidecar_path(dst))
 
 

@@ -12,15 +12,14 @@ import numpy as np
 import pyarrow as pa
 import pytest
 from mcap.reader import make_reader
-from mcap.writer import Writer
 from mcap_ros2.decoder import DecoderFactory
 from rerun.chunk import McapReader, RrdReader
 
+from bench.fuzz_ingest import rewrite
 from ingest import load_ingest_config
 from ingest.decoders import stamp_ns
 from ingest.episode import process_recording
 from store import open_store
-from store.contract import EPISODE_METADATA
 from store.errors import ConfigError
 from tests.test_ingest_rigs import NETFT_FIELDS, netft_log
 from tests.test_record_cli import unic
@@ -98,34 +97,16 @@ def test_live_replays_a_recording_as_its_stored_frames(run, est, tiny_recording,
 
 
 def _grow(source: Path, target: Path, rate_hz: float, finished: list[float],
-          rename: Callable[[str], str] = str) -> None:
+          rename: Callable[[str], str] | None = None) -> None:
     """Copy ``source`` into ``target`` message by message, unchunked and flushed, as a recorder
     writes; clouds at ``rate_hz``; schema names through ``rename``. Appends the time it
     finished to ``finished``."""
-    with source.open("rb") as fh:
-        reader = make_reader(fh)
-        metadata = [m for m in reader.iter_metadata() if m.name == EPISODE_METADATA]
-        messages = list(reader.iter_messages(log_time_order=True))
-    with target.open("wb") as out:
-        writer = Writer(out, use_chunking=False)
-        writer.start(profile="ros2", library="test")
-        for m in metadata:
-            writer.add_metadata(m.name, m.metadata)
-        schemas: dict[int, int] = {}
-        channels: dict[int, int] = {}
-        for schema, channel, message in messages:
-            if schema.id not in schemas:
-                schemas[schema.id] = writer.register_schema(rename(schema.name),
-                                                            schema.encoding, schema.data)
-            if channel.id not in channels:
-                channels[channel.id] = writer.register_channel(
-                    channel.topic, channel.message_encoding, schemas[schema.id])
-            writer.add_message(channels[channel.id], message.log_time, message.data,
-                               message.publish_time)
-            out.flush()
-            if channel.topic == "/camera/depth/points":
-                time.sleep(1 / rate_hz)
-        writer.finish()
+    def pace(topic: str) -> None:
+        if topic == "/camera/depth/points":
+            time.sleep(1 / rate_hz)
+
+    rewrite(source, target, writer={"use_chunking": False}, pace=pace,
+            retype=(lambda topic, name: rename(name)) if rename else None)
     finished.append(time.perf_counter())
 
 

@@ -319,7 +319,7 @@ def _shifted(run: Path, folder: Path, inputs: dict, count: int = 10) -> Path:
 
     model = ContactEstimator.load(run, backend="eager", warm_up=False).model
     raw: list[torch.Tensor] = []
-    model.head.mlp.register_forward_hook(lambda m, i, o: raw.append(o.squeeze(-1)))
+    model.head.mlp.register_forward_hook(lambda m, i, o: raw.append(o.reshape(1, -1)))  # 1 frame
     ContactEstimator(model, backend="eager").predict(**inputs, sampled=True)
     top = torch.sort(raw[0][0], descending=True).values  # (M,) the map before its clamp
     shift = model.head.threshold - float(top[count - 1] + top[count]) / 2

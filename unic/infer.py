@@ -256,8 +256,8 @@ class ContactEstimator:
     def _export(self, module: Skipping, dynamic: bool) -> bytes:
         """``module`` as a serialised ONNX graph, of dynamic batch size or of batch 1 (whose
         static shapes let ONNX Runtime fold and fuse more: 0.1 ms of a frame's 1.2 ms)."""
-        example = self._torch_args(module, self._example(2 if dynamic else 1),
-                                   2 if dynamic else 1)  # an example of batch 1 fixes it
+        size = 2 if dynamic else 1  # an example of batch 1 fixes the batch size
+        example = self._torch_args(module, self._example(size), size)
         batch = torch.export.Dim("batch", min=1, max=4096)
         dims = (tuple({0: batch} for _ in example),) if dynamic else None
         # The exporter's notes ("torchvision is not installed", onnx_ir's hundreds of INFO

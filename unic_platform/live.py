@@ -198,7 +198,8 @@ class FollowSource:
                         if isinstance(rec, Schema):
                             schemas[rec.id] = rec
                         elif isinstance(rec, Channel) and rec.topic in roles:
-                            channels[rec.id] = self._channel(rec, schemas[rec.schema_id])
+                            channels[rec.id] = self._channel(rec, schemas[rec.schema_id],
+                                                              roles[rec.topic])
                         elif isinstance(rec, Metadata) and rec.name == EPISODE_METADATA:
                             self.episode_id = rec.metadata.get("episode_id", self.episode_id)
                         elif isinstance(rec, Message) and rec.channel_id in channels:
@@ -213,10 +214,10 @@ class FollowSource:
                         return
                     time.sleep(self.poll_s)
 
-    def _channel(self, channel: Any, schema: Any) -> tuple[str, str, Callable[[Any], Any]]:
-        """The role, type and decoder of a mapped channel, checked and decoded as ingest's
-        reader does (``pkg/Type`` names normalised, ``[fields]`` roles of any type)."""
-        role = self.cfg.role_of()[channel.topic]
+    def _channel(self, channel: Any, schema: Any, role: str
+                 ) -> tuple[str, str, Callable[[Any], Any]]:
+        """The role, type and decoder of a channel mapped to ``role``, checked and decoded as
+        ingest's reader does (``pkg/Type`` names normalised, ``[fields]`` roles of any type)."""
         msgtype = normalise_type(schema.name)
         check_type(self.path, self.cfg, role, channel.topic, msgtype)
         return role, msgtype, lambda rec: decode_message(self.path, schema, channel, rec).msg

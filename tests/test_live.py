@@ -19,8 +19,10 @@ from bench.fuzz_ingest import rewrite
 from ingest import load_ingest_config
 from ingest.decoders import stamp_ns
 from ingest.episode import process_recording
+from record.writer import McapFile, pointcloud2, wrench_stamped
 from store import open_store
 from store.errors import ConfigError
+from store.modalities import modality
 from tests.test_ingest_rigs import NETFT_FIELDS, netft_log
 from tests.test_record_cli import unic
 from unic_platform.live import (
@@ -209,6 +211,54 @@ def test_live_synchronises_with_each_streams_ingest_policy(tiny_recording, tmp_p
     nearest = process_recording(str(recording), "mcap", load_ingest_config()).frames
     for name in ("rotation", "wrench"):  # the policies matter on this recording
         assert not np.allclose(nearest.streams[name], stored.streams[name]), name
+
+
+def _ticks(path: Path, lost: int, early: int) -> None:
+    """An MCAP of clouds (10 Hz, stamps k * 100 ms, arriving 30 ms later) and wrenches (10 Hz,
+    10 ms after each cloud, arriving 2 ms later): the wrench of tick ``lost`` never comes, and
+    the cloud of tick ``early`` arrives 5 ms after its stamp."""
+    ms = 1_000_000
+    xyz = np.random.default_rng(0).uniform((-0.05, -0.05, 0.45), (0.05, 0.05, 0.55), (64, 3))
+    messages = []
+    for k in range(10):
+        cloud = (k * 100 + (5 if k == early else 30)) * ms
+        messages.append((cloud, modality("points").roles[0],
+                         pointcloud2(k * 100 * ms, "camera", xyz)))
+        if k != lost:
+            wrench = wrench_stamped((k * 100 + 10) * ms, "ft", np.full(3, k), np.zeros(3))
+            messages.append(((k * 100 + 12) * ms, modality("wrench").roles[0], wrench))
+    with McapFile(path) as out:
+        for log, role, msg in sorted(messages, key=lambda m: m[0]):
+            out.write_message(role.topic, role.msgtype, msg, log)
+
+
+def test_a_lost_sample_is_not_waited_for(tmp_path):
+    recording = tmp_path / "ticks.mcap"
+    _ticks(recording, lost=5, early=3)
+    cfg, ms = load_ingest_config(overrides={"modalities": ["points", "wrench"]}), 1_000_000
+    sync = Synchroniser(cfg, ("points", "wrench"), max_wait_ns=200 * ms)
+    released: dict[int, int] = {}  # cloud stamp -> log time of the message that released it
+    frames = []
+    for event in ReplaySource(recording, cfg, 0):
+        if event.log_ns == 305 * ms:  # cloud 3, before its wrench (due at 310 ms, overdue
+            # from 322 ms): it waits, and the source's timer wakes when the wrench is overdue
+            assert sync.push(event, 0.0) == []
+            assert sync.due_in(event.log_ns) == pytest.approx(0.017)
+            continue
+        done = sync.push(event, 0.0)
+        released.update((f.stamp_ns, event.log_ns) for f in done)
+        frames += done
+    # cloud 5's wrench (due at 510 ms, overdue from 522 ms) is taken as lost when the cloud
+    # arrives at 530 ms: no wait for the next wrench (612 ms) or for the cap (730 ms)
+    assert released[500 * ms] == 530 * ms
+    assert released[300 * ms] == 312 * ms  # released by its wrench
+    stored = process_recording(str(recording), "mcap", cfg).frames
+    assert [f.stamp_ns for f in frames] == stored.time_ns.tolist()
+    for i, frame in enumerate(frames):  # ingest's values, the lost one missing as in ingest
+        assert (frame.values["wrench"] is not None) == stored.present["wrench"][i]
+        if frame.values["wrench"] is not None:
+            np.testing.assert_array_equal(frame.values["wrench"], stored.streams["wrench"][i])
+    assert not stored.present["wrench"][5] and stored.present["wrench"].sum() == 9
 
 
 def test_live_refuses_what_it_cannot_synchronise_online(tmp_path):

@@ -326,12 +326,15 @@ class Frame:
 
 @dataclass
 class _Stream:
-    """The valid samples of one role so far, in stamp order (repeated stamps dropped)."""
+    """The valid samples of one role so far, in stamp order (repeated stamps dropped), and the
+    delays (log time minus stamp) of the latest ones."""
 
     stamps: list[int] = field(default_factory=list)
     values: list[np.ndarray] = field(default_factory=list)
+    delays: collections.deque[int] = field(default_factory=lambda: collections.deque(maxlen=32))
 
-    def add(self, stamp: int, value: np.ndarray) -> None:
+    def add(self, stamp: int, value: np.ndarray, log_ns: int) -> None:
+        self.delays.append(log_ns - stamp)
         i = bisect.bisect_left(self.stamps, stamp)
         if i < len(self.stamps) and self.stamps[i] == stamp:
             return  # a repeated stamp: the first received stays, as ingest keeps it
@@ -343,6 +346,13 @@ class _Stream:
         steps = np.diff(self.stamps[-6:])
         return int(np.median(steps)) if len(steps) else default
 
+    def overdue(self, period: int) -> int:
+        """How long after its stamp a sample that has not arrived is taken as lost (ns): the
+        stream's largest recent delay and stamp jitter (a step's deviation from the period),
+        and a tenth of the period for what those have not shown yet."""
+        jitter = np.abs(np.diff(self.stamps[-6:]) - period).max(initial=0)
+        return max(self.delays, default=0) + int(jitter) + period // 10
+
     def drop_before(self, stamp: int) -> None:
         i = bisect.bisect_left(self.stamps, stamp)
         del self.stamps[:i], self.values[:i]
@@ -353,8 +363,9 @@ class Synchroniser:
 
     :meth:`push` takes each :class:`Event` and returns the frames it completes: a cloud is
     complete when every stream is decided for it (a sample stamped at or after the cloud's,
-    or a next sample at the stream's own rate would be stamped beyond the tolerance) or
-    ``max_wait_ns`` of log time have passed since it arrived. A stream's value is then what
+    or a next sample at the stream's own rate would be stamped beyond the tolerance; a sample
+    overdue by the stream's own delays and jitter counts as lost) or ``max_wait_ns`` of log
+    time have passed since it arrived. A stream's value is then what
     its ingest policy gives (``sync.streams``: nearest, hold, linear or mean, by
     ``ingest.sync.resample``, the function ingest calls), else missing; a modality of several
     columns (tactile) is present when all are. Samples with NaN or infinite values are
@@ -392,7 +403,7 @@ class Synchroniser:
         else:
             value = np.asarray(decode(event.msg), np.float32)
             if np.isfinite(value).all():
-                self.streams[event.role].add(stamp, value)
+                self.streams[event.role].add(stamp, value, event.log_ns)
         return self._release(event.log_ns, time.perf_counter())
 
     def _decoder(self, role: str, msgtype: str) -> Callable[[Any], Any]:
@@ -420,30 +431,44 @@ class Synchroniser:
         return self._release(clock_ns, time.perf_counter())
 
     def due_in(self, clock_ns: int) -> float | None:
-        """Log-time seconds from ``clock_ns`` until the oldest waiting cloud's wait runs out
-        (None: none waits)."""
+        """Log-time seconds from ``clock_ns`` until the oldest waiting cloud may be decided
+        without a message: its wait runs out, or a sample it waits for is overdue (None: none
+        waits)."""
         if not self.pending:
             return None
-        return max(self.pending[0].log_ns + self.max_wait_ns - clock_ns, 0) * 1e-9
+        frame = self.pending[0]
+        until = min(frame.log_ns + self.max_wait_ns, self._undecided(frame, clock_ns) or 2**63)
+        return max(until - clock_ns, 0) * 1e-9
 
-    def _decided(self, frame: Frame) -> bool:
-        """Whether every stream's value for ``frame`` is final: a sample has come at or past
-        what its policy reads (the stamp; its end of the window for ``mean``), or the next one,
-        at the stream's own rate, would come too late to be used."""
+    def _undecided(self, frame: Frame, clock_ns: int) -> int | None:
+        """None when every stream's value for ``frame`` is final at log time ``clock_ns``: a
+        sample has come at or past what its policy reads (the stamp; its end of the window for
+        ``mean``), or the next one, at the stream's own rate, would come too late to be used.
+        A sample not come by its stamp plus :meth:`_Stream.overdue` is taken as lost (the
+        sensors drop messages), so the next is a period later. Else the log time at which the
+        earliest awaited sample will be overdue."""
+        until = None
         for role, stream in self.streams.items():
             if not stream.stamps:
-                return False
+                return frame.log_ns + self.max_wait_ns
             policy, tolerance, window, rate_hz = self.sync[role]
             reach = frame.stamp_ns + (window // 2 if policy == "mean" else 0)
             horizon = reach + (tolerance if policy in ("nearest", "linear") else 0)
             last = stream.stamps[-1]
-            if last < reach and last + stream.period(round(1e9 / rate_hz)) <= horizon:
-                return False
-        return True
+            if last >= reach:
+                continue
+            period = stream.period(round(1e9 / rate_hz))
+            late, due = stream.overdue(period), last + period
+            if due + late < clock_ns:  # lost: the next ones come a period apart
+                due += ((clock_ns - due - late) // period + 1) * period
+            if due <= horizon:
+                until = due + late if until is None else min(until, due + late)
+        return until
 
     def _release(self, clock_ns: int | None, wall: float) -> list[Frame]:
         out = []
-        while self.pending and (clock_ns is None or self._decided(self.pending[0])
+        while self.pending and (clock_ns is None
+                                or self._undecided(self.pending[0], clock_ns) is None
                                 or clock_ns >= self.pending[0].log_ns + self.max_wait_ns):
             frame = self.pending.popleft()
             frame.values = self._values(frame.stamp_ns)

@@ -38,7 +38,7 @@ from store.preprocess import crop, frame_rng, sample
 from store.tables import EpisodeFrames
 
 __all__ = ["MAX_STAMP_NS", "RATE_WARNING", "EpisodeResult", "measure", "message_stamps",
-           "process_recording", "synced_columns", "transform_tree"]
+           "process_recording", "synced_columns", "tf_values", "transform_tree"]
 
 RATE_WARNING = 0.2
 """A stream whose measured rate differs from its configured one by more than this share is
@@ -260,12 +260,24 @@ def _from_tf(rec: Recording, cfg: IngestConfig, role: str, tree: TransformTree |
              stamps: np.ndarray, tolerance_ns: int) -> tuple[np.ndarray, np.ndarray]:
     """The role's value at each cloud stamp from its TF chain, and where it exists."""
     assert tree is not None
-    chain = cfg.transforms[role]
-    found = tree.lookup(chain.parent, chain.child, stamps, tolerance_ns)
+    found = tf_values(tree, cfg, role, stamps, tolerance_ns)
     if found is None:
+        chain = cfg.transforms[role]
         frames = ", ".join(sorted(tree.frames())) or "none"
         raise DataError(f"{rec.path}: no TF chain from {chain.parent!r} to {chain.child!r} on "
                         f"{' or '.join(cfg.tf_topics)} (frames: {frames})")
+    return found
+
+
+def tf_values(tree: TransformTree, cfg: IngestConfig, role: str, stamps: np.ndarray,
+              tolerance_ns: int) -> tuple[np.ndarray, np.ndarray] | None:
+    """The value (F, 7 or 4) of ``role`` (``transforms.<role>``: a pose looked up along the
+    TF tree) at ``stamps`` (F,) and where it exists; None where the tree does not connect the
+    chain's frames. Ingest's and ``unic live``'s lookup."""
+    chain = cfg.transforms[role]
+    found = tree.lookup(chain.parent, chain.child, stamps, tolerance_ns)
+    if found is None:
+        return None
     rotation, translation, ok = found
     quats = rotation.as_quat() if len(stamps) else np.zeros((0, 4))
     values = np.stack([role_value(role, {"orientation": q, "position": t}, cfg)

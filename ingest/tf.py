@@ -59,7 +59,7 @@ class TransformTree:
         self._samples: dict[tuple[str, str], list[tuple[int, np.ndarray, np.ndarray]]] = (
             defaultdict(list))
         self._static: set[tuple[str, str]] = set()
-        self._edges: dict[tuple[str, str], Edge] | None = None
+        self._edges: dict[tuple[str, str], Edge] = {}  # built on demand, per edge
 
     def add(self, msg: object, static: bool) -> None:
         """Add the transforms of one TFMessage (``static`` for ``/tf_static``)."""
@@ -71,22 +71,40 @@ class TransformTree:
                                        np.array([p.x, p.y, p.z], float)))
             if static:
                 self._static.add(key)
-        self._edges = None
+            self._edges.pop(key, None)
 
     def frames(self) -> set[str]:
         """Every frame named by an edge."""
         return {f for key in self._samples for f in key}
 
-    def _build(self) -> dict[tuple[str, str], Edge]:
-        edges = {}
+    def latest(self, key: tuple[str, str]) -> int | None:
+        """The latest stamp of a moving edge (ns); None for a static one."""
+        if key in self._static:
+            return None
+        return max(stamp for stamp, _, _ in self._samples[key])
+
+    def drop_before(self, stamp: int) -> None:
+        """Forget the moving edges' samples older than ``stamp`` but the last one before it
+        (still needed to interpolate at ``stamp``): what a stream that never ends keeps."""
         for key, samples in self._samples.items():
-            samples = sorted(samples, key=lambda x: x[0])
+            if key in self._static or len(samples) < 2:
+                continue
+            samples.sort(key=lambda x: x[0])
+            old = sum(1 for s in samples if s[0] < stamp) - 1
+            if old > 0:
+                del samples[:old]
+                self._edges.pop(key, None)
+
+    def _edge(self, key: tuple[str, str]) -> Edge:
+        if key not in self._edges:
+            samples = sorted(self._samples[key], key=lambda x: x[0])
             stamps = np.array([x[0] for x in samples], np.int64)
             keep = np.concatenate([[True], np.diff(stamps) > 0])  # repeated stamps: the first
             quats = np.stack([x[1] for x in samples])[keep]
-            edges[key] = Edge(stamps[keep], Rotation.from_quat(quats),
-                              np.stack([x[2] for x in samples])[keep], key in self._static)
-        return edges
+            self._edges[key] = Edge(stamps[keep], Rotation.from_quat(quats),
+                                    np.stack([x[2] for x in samples])[keep],
+                                    key in self._static)
+        return self._edges[key]
 
     def path(self, parent: str, child: str) -> list[tuple[tuple[str, str], bool]] | None:
         """The edges from ``parent`` to ``child`` (each with whether it is walked forwards),
@@ -115,12 +133,10 @@ class TransformTree:
         path = self.path(parent, child)
         if path is None:
             return None
-        if self._edges is None:
-            self._edges = self._build()
         n = len(stamps)
         rot, trans, ok = Rotation.identity(n), np.zeros((n, 3)), np.ones(n, bool)
         for key, forward in path:
-            r, t, valid = self._edges[key].at(stamps, tolerance_ns)
+            r, t, valid = self._edge(key).at(stamps, tolerance_ns)
             if not forward:  # walked child -> parent: the inverse transform
                 r = r.inv()
                 t = -r.apply(t)

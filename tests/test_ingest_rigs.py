@@ -45,7 +45,9 @@ def _angle(stamp: int) -> float:
     return 0.2 + 1.5 * (stamp - T0) / 1e9  # rad, about the base's z axis
 
 
-def _tf_log(path: Path, child: str, rng: np.random.Generator) -> dict:
+def tf_log(path: Path, child: str, rng: np.random.Generator, kind: str = "rosbag2") -> dict:
+    """A log whose pose comes only on TF: the arm's flange at 25 Hz on /tf, the tool ``child``
+    on a static hop from it on /tf_static; the other streams of ``contact_streams``."""
     log = LabLog()
     truth = contact_streams(log, 6, rng, skip=("ee_pose",))
     for k in range(-1, 17):  # the arm's driver: 25 Hz, 13 ms off the camera's clock
@@ -56,15 +58,15 @@ def _tf_log(path: Path, child: str, rng: np.random.Generator) -> dict:
     s = np.sqrt(0.5)  # the tool hangs off the flange turned 90 degrees about x
     log.add("/tf_static", TF, T0 - 50 * MS, log.tf(T0 - 50 * MS, [
         ("flange", child, (0.0, 0.0, 0.1), (s, 0, 0, s))]))
-    annotate(log.write(path, "rosbag2"), path.name)
+    annotate(log.write(path, kind), path.stem)
     return truth
 
 
 def test_pose_from_tf_through_a_static_hop_is_interpolated_at_each_cloud(tmp_path: Path):
     logs = tmp_path / "logs"
     logs.mkdir()
-    truth = _tf_log(logs / "ur5e-001", "tool0", np.random.default_rng(1))
-    _tf_log(logs / "ur5e-002", "gripper", np.random.default_rng(2))  # no chain to tool0
+    truth = tf_log(logs / "ur5e-001", "tool0", np.random.default_rng(1))
+    tf_log(logs / "ur5e-002", "gripper", np.random.default_rng(2))  # no chain to tool0
     report, f = _ingest([logs], tmp_path / "store",
                         transforms={"ee_pose": {"parent": "base_link", "child": "tool0"}})
     assert report.added == ["ur5e-001"]

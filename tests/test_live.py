@@ -23,7 +23,7 @@ from record.writer import McapFile, pointcloud2, wrench_stamped
 from store import open_store
 from store.errors import ConfigError
 from store.modalities import modality
-from tests.test_ingest_rigs import NETFT_FIELDS, netft_log
+from tests.test_ingest_rigs import NETFT_FIELDS, netft_log, tf_log
 from tests.test_record_cli import unic
 from unic_platform.live import (
     TOPICS,
@@ -261,11 +261,37 @@ def test_a_lost_sample_is_not_waited_for(tmp_path):
     assert not stored.present["wrench"][5] and stored.present["wrench"].sum() == 9
 
 
-def test_live_refuses_what_it_cannot_synchronise_online(tmp_path):
-    config = tmp_path / "tf.toml"
-    config.write_text('[transforms.ee_pose]\nparent = "base_link"\nchild = "tool0"\n')
-    with pytest.raises(ConfigError, match="ee_pose: read from TF"):
-        Synchroniser(load_ingest_config(config), ("points", "rotation"), max_wait_ns=1)
+def test_live_reads_a_pose_from_tf_as_ingest_does(tmp_path):
+    cfg = load_ingest_config(overrides={"transforms": {"ee_pose": {"parent": "base_link",
+                                                                   "child": "tool0"}}})
+    names = ("points", "rotation", "wrench")
+    replayed = tmp_path / "ur5e-001"
+    tf_log(replayed, "tool0", np.random.default_rng(1))
+    followed = tmp_path / "ur5e-001.mcap"  # the same log as one MCAP file, followed
+    tf_log(followed, "tool0", np.random.default_rng(1), kind="mcap")
+    stored = process_recording(str(replayed), "rosbag2", cfg).frames
+    assert stored.present["rotation"].all()
+    for source in (ReplaySource(replayed, cfg, 0), FollowSource(followed, cfg, idle_s=1.0)):
+        sync = Synchroniser(cfg, names, max_wait_ns=10**12)
+        frames = [f for e in source for f in sync.push(e, 0.0)]
+        assert len(frames) >= len(stored) - 1  # decided by the TF samples, not at the end
+        frames += sync.flush()
+        assert [f.stamp_ns for f in frames] == stored.time_ns.tolist()
+        for i, frame in enumerate(frames):  # slerped along the chain as ingest does
+            np.testing.assert_allclose(frame.values["rotation"], stored.streams["rotation"][i],
+                                       atol=1e-6)
+            np.testing.assert_allclose(frame.values["wrench"], stored.streams["wrench"][i])
+    tree = Synchroniser(cfg, names, max_wait_ns=1).tree  # a stream that never ends is pruned
+    for e in ReplaySource(replayed, cfg, 0):
+        if e.role in ("tf", "tf_static"):
+            tree.add(e.msg, static=e.role == "tf_static")
+    tree.drop_before(stored.time_ns[-1])
+    first, last = stored.time_ns[[0, -1]]
+    _, _, ok = tree.lookup("base_link", "tool0", np.array([first, last]), 10**9)
+    assert ok.tolist() == [False, True]  # the samples around the last frame stay
+
+
+def test_ros_refuses_roles_read_through_fields():
     # a lab's own message type, read through [fields]: a subscription cannot name it
     cfg = load_ingest_config(overrides={"topics": {"wrench": "/netft/raw"},
                                         "fields": NETFT_FIELDS})

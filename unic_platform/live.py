@@ -52,11 +52,13 @@ import numpy as np
 from evaluate.replay import log_affordance, view_coordinates
 from ingest.config import IngestConfig
 from ingest.decoders import QUATERNIONS, Context, decoder, decoders, stamp_ns
+from ingest.episode import tf_values
 from ingest.formats.base import normalise_type
 from ingest.formats.mcap import decode_message
 from ingest.reader import check_type, read_recording
 from ingest.sources import discover
 from ingest.sync import resample
+from ingest.tf import TF_TYPE, TransformTree
 from record.annotation import recording_stem
 from record.writer import McapFile, point_stamped, pointcloud2
 from store.contract import EPISODE_METADATA, TACTILE_ENCODING
@@ -126,6 +128,20 @@ class Source(Protocol):
 # ----------------------------------------------------------------------------- sources
 
 
+TF_ROLES = ("tf", "tf_static")
+"""The :class:`Event` roles of the TF topics (``IngestConfig.tf_topics``: moving, static)."""
+
+
+def topic_roles(cfg: IngestConfig) -> dict[str, str]:
+    """Topic -> :class:`Event` role of what a live source reads: the mapped streams but those
+    read from TF, and the TF topics where a role is."""
+    roles = {cfg.topics[r]: r for r in cfg.roles if r not in cfg.transforms}
+    if cfg.transforms:
+        roles |= dict(zip(cfg.tf_topics, TF_ROLES, strict=True))
+    return roles
+
+
+
 class ReplaySource:
     """A recorded MCAP file or rosbag2 folder, its messages at their log times divided by
     ``speed`` (0: as fast as possible)."""
@@ -137,9 +153,13 @@ class ReplaySource:
         rec = read_recording(found[0].path, found[0].kind, cfg)
         self.episode_id = (rec.metadata or {}).get("episode_id") or recording_stem(path)
         self.speed = speed
-        self.events = sorted((Event(role, rec.msgtypes[role], m.log_ns, m.msg)
-                              for role, messages in rec.messages.items() for m in messages),
-                             key=lambda e: e.log_ns)
+        events = [Event(role, rec.msgtypes[role], m.log_ns, m.msg)
+                  for role, messages in rec.messages.items() for m in messages]
+        if cfg.transforms:  # read_recording keeps the TF topics beside the streams
+            events += [Event(role, m.msgtype, m.log_ns, m.msg)
+                       for topic, role in zip(cfg.tf_topics, TF_ROLES, strict=True)
+                       for m in rec.aux.get(topic, [])]
+        self.events = sorted(events, key=lambda e: e.log_ns)
 
     def __iter__(self) -> Iterator[Event]:
         if not self.events:
@@ -178,7 +198,7 @@ class FollowSource:
             if time.monotonic() > deadline:
                 raise DataError(f"{self.path}: no such file to follow (waited {self.idle_s} s)")
             time.sleep(self.poll_s)
-        roles = self.cfg.role_of()
+        roles = topic_roles(self.cfg)
         schemas: dict[int, Schema] = {}
         channels: dict[int, tuple[str, str, Callable[[bytes], Any]]] = {}
         buffer, seen, started = b"", time.monotonic(), False
@@ -219,7 +239,12 @@ class FollowSource:
         """The role, type and decoder of a channel mapped to ``role``, checked and decoded as
         ingest's reader does (``pkg/Type`` names normalised, ``[fields]`` roles of any type)."""
         msgtype = normalise_type(schema.name)
-        check_type(self.path, self.cfg, role, channel.topic, msgtype)
+        if role in TF_ROLES:
+            if msgtype != TF_TYPE:
+                raise DataError(f"{self.path}: {channel.topic} carries {msgtype!r}, expected "
+                                f"{TF_TYPE!r}")
+        else:
+            check_type(self.path, self.cfg, role, channel.topic, msgtype)
         return role, msgtype, lambda rec: decode_message(self.path, schema, channel, rec).msg
 
 
@@ -258,7 +283,12 @@ class Ros2Source:
         import rclpy
         from mcap.records import Schema
         from mcap_ros2.decoder import DecoderFactory
-        from rclpy.qos import qos_profile_sensor_data
+        from rclpy.qos import (
+            DurabilityPolicy,
+            QoSProfile,
+            ReliabilityPolicy,
+            qos_profile_sensor_data,
+        )
         from rosidl_runtime_py.utilities import get_message
 
         from record.writer import msgdef
@@ -266,8 +296,13 @@ class Ros2Source:
         received: queues.Queue[Event] = queues.Queue()
         rclpy.init()
         node = rclpy.create_node("unic_live")
-        for topic, role in self.cfg.role_of().items():
-            msgtype = role_spec(role).msgtype
+        # TF as tf2_ros publishes it: /tf reliable, /tf_static latched (transient local)
+        tf_qos = dict(zip(TF_ROLES, (
+            QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE),
+            QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                       durability=DurabilityPolicy.TRANSIENT_LOCAL)), strict=True))
+        for topic, role in topic_roles(self.cfg).items():
+            msgtype = TF_TYPE if role in TF_ROLES else role_spec(role).msgtype
             schema = Schema(0, msgtype, "ros2msg", msgdef(msgtype).encode())
             decode = DecoderFactory().decoder_for("cdr", schema)
 
@@ -276,7 +311,7 @@ class Ros2Source:
                 received.put(Event(role, msgtype, time.time_ns(), decode(bytes(data))))
 
             node.create_subscription(get_message(msgtype), topic, callback,
-                                     qos_profile_sensor_data, raw=True)
+                                     tf_qos.get(role, qos_profile_sensor_data), raw=True)
         spinner = threading.Thread(target=rclpy.spin, args=(node,), daemon=True)
         spinner.start()
         try:
@@ -369,26 +404,34 @@ class Synchroniser:
     its ingest policy gives (``sync.streams``: nearest, hold, linear or mean, by
     ``ingest.sync.resample``, the function ingest calls), else missing; a modality of several
     columns (tactile) is present when all are. Samples with NaN or infinite values are
-    discarded, as ingest discards them. Roles read from TF, raw gel pictures (whose tracker
-    starts from an episode's first one) and depth images (with their ``CameraInfo``) are
-    refused: online, they are not supported yet.
+    discarded, as ingest discards them. A role read from TF (``transforms.<role>``) is looked
+    up along the tree of the ``tf`` and ``tf_static`` events, as ingest does
+    (``ingest.episode.tf_values``). Raw gel pictures (whose tracker starts from an episode's
+    first one) and depth images (with their ``CameraInfo``) are refused: online, they are not
+    supported yet.
     """
 
     def __init__(self, cfg: IngestConfig, names: Sequence[str], max_wait_ns: int):
         self.cfg, self.max_wait_ns = cfg, max_wait_ns
         self.columns = {n: [r.name for r in modality(n).roles] for n in names if n != REFERENCE}
-        self.streams = {r: _Stream() for roles in self.columns.values() for r in roles}
-        from_tf = sorted(set(cfg.transforms) & set(self.streams))
-        if from_tf:
-            raise ConfigError(f"{from_tf[0]}: read from TF (transforms.{from_tf[0]}); unic live "
-                              "takes it from a pose topic only, not yet from TF")
-        self.sync = {r: cfg.sync.policy(r) for r in self.streams}  # policy, ns, ns, Hz
+        roles = [r for roles in self.columns.values() for r in roles]
+        self.streams = {r: _Stream() for r in roles if r not in cfg.transforms}
+        self.from_tf = [r for r in roles if r in cfg.transforms]  # poses looked up along TF
+        self.tree = TransformTree()
+        self.sync = {r: cfg.sync.policy(r) for r in roles}  # policy, ns, ns, Hz
         self.pending: collections.deque[Frame] = collections.deque()
         self._decoders: dict[tuple[str, str], Callable[[Any], Any]] = {}
 
     def push(self, event: Event, wall: float) -> list[Frame]:
         """Add one message (arrived at ``wall``, ``time.perf_counter``); the frames it
         completes, in arrival order."""
+        if event.role in TF_ROLES:
+            if self.from_tf:
+                if event.msgtype != TF_TYPE:
+                    raise DataError(f"{event.role}: message type {event.msgtype!r}, expected "
+                                    f"{TF_TYPE!r}")
+                self.tree.add(event.msg, static=event.role == TF_ROLES[1])
+            return self._release(event.log_ns, time.perf_counter())
         if event.role != REFERENCE and event.role not in self.streams:
             return self._release(event.log_ns, time.perf_counter())
         decode = self._decoder(event.role, event.msgtype)
@@ -445,8 +488,9 @@ class Synchroniser:
         sample has come at or past what its policy reads (the stamp; its end of the window for
         ``mean``), or the next one, at the stream's own rate, would come too late to be used.
         A sample not come by its stamp plus :meth:`_Stream.overdue` is taken as lost (the
-        sensors drop messages), so the next is a period later. Else the log time at which the
-        earliest awaited sample will be overdue."""
+        sensors drop messages), so the next is a period later. A pose read from TF is final
+        once its chain's moving edges have a sample at or past the stamp. Else the log time at
+        which the earliest awaited sample will be overdue (the cap, for TF)."""
         until = None
         for role, stream in self.streams.items():
             if not stream.stamps:
@@ -463,7 +507,17 @@ class Synchroniser:
                 due += ((clock_ns - due - late) // period + 1) * period
             if due <= horizon:
                 until = due + late if until is None else min(until, due + late)
+        if any(not self._tf_decided(role, frame.stamp_ns) for role in self.from_tf):
+            return frame.log_ns + self.max_wait_ns
         return until
+
+    def _tf_decided(self, role: str, stamp: int) -> bool:
+        """Whether the TF chain of ``role`` is connected and each of its moving edges has a
+        sample at or past ``stamp`` (the interpolation's right neighbour)."""
+        chain = self.cfg.transforms[role]
+        path = self.tree.path(chain.parent, chain.child)
+        return path is not None and all(
+            (latest := self.tree.latest(key)) is None or latest >= stamp for key, _ in path)
 
     def _release(self, clock_ns: int | None, wall: float) -> list[Frame]:
         out = []
@@ -479,6 +533,8 @@ class Synchroniser:
             for role, stream in self.streams.items():
                 _, tolerance, window, _ = self.sync[role]
                 stream.drop_before(oldest - 2 * max(tolerance, window))
+            if self.from_tf:
+                self.tree.drop_before(oldest - max(self.sync[r][1] for r in self.from_tf))
         return out
 
     def _values(self, stamp: int) -> dict[str, np.ndarray | None]:
@@ -486,6 +542,11 @@ class Synchroniser:
         for name, roles in self.columns.items():
             parts = []
             for role in roles:
+                if role in self.cfg.transforms:
+                    found = tf_values(self.tree, self.cfg, role, np.array([stamp]),
+                                      self.sync[role][1])
+                    parts.append(found[0][0] if found is not None and found[1][0] else None)
+                    continue
                 stream, (policy, tolerance, window, _) = self.streams[role], self.sync[role]
                 if not stream.stamps:
                     parts.append(None)

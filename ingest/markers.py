@@ -30,7 +30,7 @@ import cv2
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-__all__ = ["Tracked", "detect", "fill_lost", "gray", "order_grid", "track"]
+__all__ = ["MarkerTracker", "Tracked", "detect", "fill_lost", "gray", "order_grid", "track"]
 
 
 def gray(msg: Any) -> np.ndarray:
@@ -120,41 +120,58 @@ class Tracked:
     lost: np.ndarray
 
 
-def track(images: Sequence[np.ndarray], grid: tuple[int, int], marker_px: float,
-          mm_per_px: float, max_step_px: float, min_found: float) -> Tracked:
-    """Track the markers of grey ``images`` (the first one the unloaded reference).
+class MarkerTracker:
+    """The markers of one gel followed picture by picture, from an unloaded ``reference``
+    (H, W) grey picture: :meth:`step` gives each next picture's displacement field.
 
     Raises ``ValueError`` when fewer than ``min_found`` of the grid's markers are found in the
-    reference frame (not a marker pattern of this grid).
+    reference (not a marker pattern of this grid).
     """
-    reference = order_grid(detect(images[0], marker_px), grid)  # (H, W, 2)
-    found = np.isfinite(reference[..., 0])
-    if found.mean() < min_found:
-        raise ValueError(f"gel image: {int(found.sum())} of {found.size} markers found in the "
-                         f"reference frame (at least {min_found:.0%} needed; check "
-                         "gel.grid and gel.marker_px)")
-    near = _neighbours(grid)
-    adjacent = near == 1.0  # one grid step apart
-    ref = reference.reshape(-1, 2)
-    pitch = _pitch(ref)
-    last = ref.copy()  # (P, 2) positions in the previous frame (estimated where lost)
-    seen = np.isfinite(last[:, 0])
-    out = np.full((len(images), *reference.shape), np.nan)
-    out[0] = reference
-    velocity = np.zeros_like(last)  # (P, 2) px per frame, from the last two frames
-    for s, image in enumerate(images[1:], start=1):
-        guess = last + VELOCITY_PRIOR * velocity
-        now = _plausible(_step(guess, seen, detect(image, marker_px), near, max_step_px), ref,
-                         adjacent, MAX_STRAIN * pitch)
-        now = _unvanished(now, _fill(now, ref, near), adjacent, image.shape,
-                          max_step_px + marker_px)
-        out[s] = now.reshape(reference.shape)
-        moved = np.isfinite(now[:, 0]) & seen  # found in both frames
-        velocity = _spread(np.nan_to_num(now - last), moved, near, np.zeros(2))
-        last, seen = _fill(now, ref, near), np.isfinite(now[:, 0])
-    displacement = (out - reference[None]) * mm_per_px  # (S, H, W, 2)
+
+    def __init__(self, reference: np.ndarray, grid: tuple[int, int], marker_px: float,
+                 mm_per_px: float, max_step_px: float, min_found: float) -> None:
+        self.reference = order_grid(detect(reference, marker_px), grid)  # (H, W, 2) px
+        found = np.isfinite(self.reference[..., 0])
+        if found.mean() < min_found:
+            raise ValueError(f"gel image: {int(found.sum())} of {found.size} markers found in "
+                             f"the reference frame (at least {min_found:.0%} needed; check "
+                             "gel.grid and gel.marker_px)")
+        self.marker_px, self.mm_per_px, self.max_step_px = marker_px, mm_per_px, max_step_px
+        self.near = _neighbours(grid)
+        self.adjacent = self.near == 1.0  # one grid step apart
+        self.ref = self.reference.reshape(-1, 2)
+        self.pitch = _pitch(self.ref)
+        self.last = self.ref.copy()  # (P, 2) positions in the previous frame (estimated where lost)
+        self.seen = np.isfinite(self.last[:, 0])
+        self.velocity = np.zeros_like(self.last)  # (P, 2) px per frame, from the last two frames
+
+    def step(self, image: np.ndarray) -> np.ndarray:
+        """The displacement field (H, W, 2) mm of the next grey picture, NaN where a marker
+        was lost."""
+        guess = self.last + VELOCITY_PRIOR * self.velocity
+        now = _plausible(_step(guess, self.seen, detect(image, self.marker_px), self.near,
+                               self.max_step_px), self.ref, self.adjacent, MAX_STRAIN * self.pitch)
+        now = _unvanished(now, _fill(now, self.ref, self.near), self.adjacent, image.shape,
+                          self.max_step_px + self.marker_px)
+        moved = np.isfinite(now[:, 0]) & self.seen  # found in both frames
+        self.velocity = _spread(np.nan_to_num(now - self.last), moved, self.near, np.zeros(2))
+        self.last, self.seen = _fill(now, self.ref, self.near), np.isfinite(now[:, 0])
+        return self.field(now.reshape(self.reference.shape))
+
+    def field(self, positions: np.ndarray) -> np.ndarray:
+        """Marker ``positions`` (H, W, 2) px as a displacement field (H, W, 2) float32 mm."""
+        return ((positions - self.reference) * self.mm_per_px).astype(np.float32)
+
+
+def track(images: Sequence[np.ndarray], grid: tuple[int, int], marker_px: float,
+          mm_per_px: float, max_step_px: float, min_found: float) -> Tracked:
+    """Track the markers of grey ``images`` (the first one the unloaded reference) with a
+    :class:`MarkerTracker`; raises its ``ValueError``."""
+    tracker = MarkerTracker(images[0], grid, marker_px, mm_per_px, max_step_px, min_found)
+    displacement = np.stack([tracker.field(tracker.reference)]
+                            + [tracker.step(image) for image in images[1:]])  # (S, H, W, 2)
     lost = (~np.isfinite(displacement[..., 0])).reshape(len(images), -1).sum(1)
-    return Tracked(displacement.astype(np.float32), lost)
+    return Tracked(displacement, lost)
 
 
 VELOCITY_PRIOR = 0.5

@@ -127,3 +127,13 @@ def synthetic_episode():
         return path
 
     return write
+
+
+@pytest.fixture(scope="session")
+def gel_episode() -> dict:
+    """One rig episode with gel pictures on, per pad: the pictures in stamp order (the
+    unloaded reference first) and the true marker fields (S, H, W, 2) mm of the loaded ones."""
+    from bench.marker_tracking import episodes
+
+    left, right = episodes(1, seed=0)
+    return {"left": left, "right": right}

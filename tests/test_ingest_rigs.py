@@ -14,7 +14,6 @@ import cv2
 import numpy as np
 import pytest
 
-from bench.marker_tracking import episodes
 from ingest import ingest, load_ingest_config
 from ingest.markers import track
 from record.sim.config import GelImageParams
@@ -137,14 +136,6 @@ def test_depth_images_become_clouds_with_the_camera_intrinsics(tmp_path: Path, e
 
 # -- raw gel pictures ----------------------------------------------------------------------
 
-@pytest.fixture(scope="module")
-def gel_episode():
-    """One rig episode with gel pictures on, per pad: the pictures in stamp order (the
-    unloaded reference first) and the true marker fields (S, H, W, 2) mm of the loaded ones."""
-    left, right = episodes(1, seed=0)
-    return {"left": left, "right": right}
-
-
 def test_the_tracker_follows_the_rigs_true_field_to_a_fifth_of_a_pixel(gel_episode):
     errors = []
     for pictures, fields in gel_episode.values():
@@ -170,7 +161,10 @@ def test_markers_out_of_view_are_reported_lost_not_invented():
     np.testing.assert_allclose(tracked.displacement[2, :, 1:], 0.0, atol=0.02)
 
 
-def _gel_log(path: Path, gel_episode, kind: str, blank: bool = False) -> dict:
+def gel_log(path: Path, gel_episode, kind: str, blank: bool = False) -> dict:
+    """A log whose gels give raw (``kind`` raw) or JPEG pictures of ``gel_episode`` (blank
+    ones, without markers, with ``blank``): an unloaded reference before the first cloud, then
+    one picture 3 ms after each; the other streams of ``contact_streams``."""
     log = LabLog()
     frames = 6
     truth = contact_streams(log, frames, np.random.default_rng(4),
@@ -196,8 +190,8 @@ def test_raw_and_jpeg_gel_pictures_ingest_as_marker_fields(tmp_path: Path, gel_e
                                                            kind: str, bound_px: float):
     logs = tmp_path / "logs"
     logs.mkdir()
-    truth = _gel_log(logs / "gelsight-001", gel_episode, kind)
-    _gel_log(logs / "gelsight-002", gel_episode, kind, blank=True)
+    truth = gel_log(logs / "gelsight-001", gel_episode, kind)
+    gel_log(logs / "gelsight-002", gel_episode, kind, blank=True)
     suffix = "/compressed" if kind == "jpeg" else ""
     report, f = _ingest([logs], tmp_path / "store", topics={
         "tactile_left": "/gelsight_left/image_raw" + suffix,

@@ -21,9 +21,9 @@ from ingest.decoders import stamp_ns
 from ingest.episode import process_recording
 from record.writer import McapFile, pointcloud2, wrench_stamped
 from store import open_store
-from store.errors import ConfigError
+from store.errors import ConfigError, DataError
 from store.modalities import modality
-from tests.test_ingest_rigs import NETFT_FIELDS, netft_log, tf_log
+from tests.test_ingest_rigs import NETFT_FIELDS, gel_log, netft_log, tf_log
 from tests.test_record_cli import unic
 from unic_platform.live import (
     TOPICS,
@@ -289,6 +289,33 @@ def test_live_reads_a_pose_from_tf_as_ingest_does(tmp_path):
     first, last = stored.time_ns[[0, -1]]
     _, _, ok = tree.lookup("base_link", "tool0", np.array([first, last]), 10**9)
     assert ok.tolist() == [False, True]  # the samples around the last frame stay
+
+
+@pytest.mark.parametrize("kind", ["raw", "jpeg"])
+def test_live_tracks_raw_gel_pictures_as_ingest_does(tmp_path, gel_episode, kind):
+    log = tmp_path / "gelsight-001"
+    gel_log(log, gel_episode, kind)
+    suffix = "/compressed" if kind == "jpeg" else ""
+    cfg = load_ingest_config(overrides={"topics": {
+        "tactile_left": "/gelsight_left/image_raw" + suffix,
+        "tactile_right": "/gelsight_right/image_raw" + suffix}})
+    stored = process_recording(str(log), "rosbag2", cfg).frames
+    sides = ("tactile_left", "tactile_right")
+    assert all(stored.present[side].all() for side in sides)
+    sync = Synchroniser(cfg, ("points", "tactile"), max_wait_ns=10**12)
+    frames = [f for e in ReplaySource(log, cfg, 0) for f in sync.push(e, 0.0)] + sync.flush()
+    assert [f.stamp_ns for f in frames] == stored.time_ns.tolist()
+    for i, frame in enumerate(frames):  # the same tracking, the first picture the reference
+        assert np.abs(frame.values["tactile"]).max() > 0.05  # loaded: not the reference's 0
+        for j, side in enumerate(sides):
+            np.testing.assert_array_equal(frame.values["tactile"][j], stored.streams[side][i])
+    blank = tmp_path / "gelsight-002"  # no markers on the gel: refused in one line, as ingest
+    gel_log(blank, gel_episode, kind, blank=True)
+    sync = Synchroniser(cfg, ("points", "tactile"), max_wait_ns=10**12)
+    refused = r"tactile_left: gel image: \d of 63 markers found in the reference"
+    with pytest.raises(DataError, match=refused):
+        for event in ReplaySource(blank, cfg, 0):
+            sync.push(event, 0.0)
 
 
 def test_ros_refuses_roles_read_through_fields():

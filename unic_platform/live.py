@@ -377,9 +377,11 @@ class _Stream:
         self.values.insert(i, value)
 
     def period(self, default: int) -> int:
-        """The stream's own period (median of its last stamp steps), ns."""
+        """The stream's own period (median of its last five stamp steps), ns; ``default``
+        (the configured rate's) until it has three: a stream's first step can be anything (a
+        gel's unloaded reference picture, taken before the episode)."""
         steps = np.diff(self.stamps[-6:])
-        return int(np.median(steps)) if len(steps) else default
+        return int(np.median(steps)) if len(steps) >= 3 else default
 
     def overdue(self, period: int) -> int:
         """How long after its stamp a sample that has not arrived is taken as lost (ns): the
@@ -406,9 +408,9 @@ class Synchroniser:
     columns (tactile) is present when all are. Samples with NaN or infinite values are
     discarded, as ingest discards them. A role read from TF (``transforms.<role>``) is looked
     up along the tree of the ``tf`` and ``tf_static`` events, as ingest does
-    (``ingest.episode.tf_values``). Raw gel pictures (whose tracker starts from an episode's
-    first one) and depth images (with their ``CameraInfo``) are refused: online, they are not
-    supported yet.
+    (``ingest.episode.tf_values``); raw gel pictures go through ingest's marker tracker, one
+    at a time (:class:`_GelStream`). Depth images (with their ``CameraInfo``) are refused:
+    online, they are not supported yet.
     """
 
     def __init__(self, cfg: IngestConfig, names: Sequence[str], max_wait_ns: int):
@@ -460,9 +462,9 @@ class Synchroniser:
                 raise ConfigError(f"{role}: {msgtype} is decoded with auxiliary topics (depth "
                                   "images and their CameraInfo); unic live takes point clouds "
                                   "only, not yet these")
-            call = _one_of_sequence if found.sequence else _call
-            self._decoders[role, msgtype] = functools.partial(call, found.fn,
-                                                              Context(self.cfg, role))
+            context = Context(self.cfg, role)
+            self._decoders[role, msgtype] = (_GelStream(found.fn, context) if found.sequence
+                                             else functools.partial(_call, found.fn, context))
         return self._decoders[role, msgtype]
 
     def flush(self) -> list[Frame]:
@@ -564,13 +566,34 @@ def _call(fn: Callable[[Any, Context], Any], context: Context, msg: Any) -> Any:
     return fn(msg, context)
 
 
-def _one_of_sequence(fn: Callable[[Any, Context], Any], context: Context, msg: Any) -> Any:
-    """A sequence decoder's value of one message: a marker field (32FC2) decodes on its own;
-    a raw gel picture needs the episode's first picture as the tracker's reference."""
-    if getattr(msg, "encoding", TACTILE_ENCODING) != TACTILE_ENCODING:
-        raise ConfigError(f"{context.role}: raw gel pictures ({msg.encoding}) are tracked over "
-                          "a whole episode; unic live takes 32FC2 marker fields, not yet these")
-    return fn([msg], context)[0]
+class _GelStream:
+    """A tactile role's values one gel message at a time (ingest decodes an episode's at once):
+    a ``32FC2`` marker field as ingest decodes it; a raw or compressed gel picture through
+    ingest's marker tracker, whose unloaded reference is the first picture the stream gives
+    (ingest takes an episode's first), lost markers filled as ingest fills them
+    (``gel.fill_lost``)."""
+
+    def __init__(self, fn: Callable[[Any, Context], Any], context: Context):
+        self.fn, self.context = fn, context
+        self.tracker: Any = None  # ingest.markers.MarkerTracker, from the first picture
+
+    def __call__(self, msg: Any) -> np.ndarray:
+        if getattr(msg, "encoding", None) == TACTILE_ENCODING:
+            return self.fn([msg], self.context)[0]
+        from ingest.markers import MarkerTracker, fill_lost, gray  # OpenCV: raw pictures only
+
+        gel = self.context.cfg.gel
+        try:
+            picture = gray(msg)
+            if self.tracker is None:
+                self.tracker = MarkerTracker(picture, gel.grid, gel.marker_px, gel.mm_per_px,
+                                             gel.max_step_px, gel.min_found)
+                field = self.tracker.field(self.tracker.reference)
+            else:
+                field = self.tracker.step(picture)
+        except ValueError as exc:
+            raise DataError(f"{self.context.role}: {exc}") from None
+        return fill_lost(field[None], gel.fill_lost)[0][0]
 
 
 # ----------------------------------------------------------------------------- serving

@@ -87,7 +87,9 @@ def test_pose_from_tf_through_a_static_hop_is_interpolated_at_each_cloud(tmp_pat
 K = np.array([[60.0, 0.0, 31.5], [0.0, 60.0, 23.5], [0.0, 0.0, 1.0]])
 
 
-def _depth_log(path: Path, encoding: str, camera_info: bool) -> list[np.ndarray]:
+def depth_log(path: Path, encoding: str, camera_info: bool) -> list[np.ndarray]:
+    """A log whose cloud comes as depth images (``encoding``) of a tilted plane with holes,
+    each with its ``CameraInfo`` if ``camera_info``; returns the true depths (m)."""
     log = LabLog()
     contact_streams(log, 4, np.random.default_rng(3))
     log.messages = [m for m in log.messages if m[0] != "/camera/depth/points"]  # depth only
@@ -117,8 +119,8 @@ def _depth_log(path: Path, encoding: str, camera_info: bool) -> list[np.ndarray]
 def test_depth_images_become_clouds_with_the_camera_intrinsics(tmp_path: Path, encoding: str):
     logs = tmp_path / "logs"
     logs.mkdir()
-    depths = _depth_log(logs / "d435-001.mcap", encoding, camera_info=True)
-    _depth_log(logs / "d435-002.mcap", encoding, camera_info=False)
+    depths = depth_log(logs / "d435-001.mcap", encoding, camera_info=True)
+    depth_log(logs / "d435-002.mcap", encoding, camera_info=False)
     report, f = _ingest([logs], tmp_path / "store",
                         topics={"points": "/camera/depth/image_rect_raw"})
     assert report.added == ["d435-001"]

@@ -23,7 +23,8 @@ from record.writer import McapFile, pointcloud2, wrench_stamped
 from store import open_store
 from store.errors import ConfigError, DataError
 from store.modalities import modality
-from tests.test_ingest_rigs import NETFT_FIELDS, gel_log, netft_log, tf_log
+from store.preprocess import crop, frame_rng, sample
+from tests.test_ingest_rigs import NETFT_FIELDS, depth_log, gel_log, netft_log, tf_log
 from tests.test_record_cli import unic
 from unic_platform.live import (
     TOPICS,
@@ -316,6 +317,23 @@ def test_live_tracks_raw_gel_pictures_as_ingest_does(tmp_path, gel_episode, kind
     with pytest.raises(DataError, match=refused):
         for event in ReplaySource(blank, cfg, 0):
             sync.push(event, 0.0)
+
+
+def test_live_deprojects_depth_images_as_ingest_does(tmp_path):
+    log = tmp_path / "d435-001.mcap"
+    depth_log(log, "16UC1", camera_info=True)
+    cfg = load_ingest_config(overrides={"topics": {"points": "/camera/depth/image_rect_raw"}})
+    stored = process_recording(str(log), "mcap", cfg).frames
+    source = ReplaySource(log, cfg, 0)
+    sync = Synchroniser(cfg, ("points", "wrench"), max_wait_ns=10**12)
+    frames = [f for e in source for f in sync.push(e, 0.0)] + sync.flush()
+    # the first image comes before the first CameraInfo: online it cannot be deprojected yet
+    assert sync.unready == 1
+    assert [f.stamp_ns for f in frames] == stored.time_ns[1:].tolist()
+    for frame, points in zip(frames, stored.points[1:], strict=True):  # ingest's sampled cloud
+        cropped = crop(tuple(frame.cloud.T), cfg.crop)
+        rng = frame_rng(cfg.sampling.seed, source.episode_id, frame.stamp_ns)
+        np.testing.assert_array_equal(sample(cropped, cfg.sampling, rng)[0], points)
 
 
 def test_ros_refuses_roles_read_through_fields():

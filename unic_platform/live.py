@@ -53,7 +53,7 @@ from evaluate.replay import log_affordance, view_coordinates
 from ingest.config import IngestConfig
 from ingest.decoders import QUATERNIONS, Context, decoder, decoders, stamp_ns
 from ingest.episode import tf_values
-from ingest.formats.base import normalise_type
+from ingest.formats.base import LogMessage, normalise_type
 from ingest.formats.mcap import decode_message
 from ingest.reader import check_type, read_recording
 from ingest.sources import discover
@@ -130,15 +130,20 @@ class Source(Protocol):
 
 TF_ROLES = ("tf", "tf_static")
 """The :class:`Event` roles of the TF topics (``IngestConfig.tf_topics``: moving, static)."""
+CAMERA_INFO = "camera_info"
+"""The :class:`Event` role of a depth camera's intrinsics (``depth.camera_info``)."""
+AUX_TYPES = dict.fromkeys(TF_ROLES, TF_TYPE) | {CAMERA_INFO: "sensor_msgs/msg/CameraInfo"}
+"""The message type of each :class:`Event` role that is not a stream's."""
 
 
 def topic_roles(cfg: IngestConfig) -> dict[str, str]:
     """Topic -> :class:`Event` role of what a live source reads: the mapped streams but those
-    read from TF, and the TF topics where a role is."""
+    read from TF, the TF topics where a role is, and the depth camera's intrinsics (for a
+    cloud that comes as depth images)."""
     roles = {cfg.topics[r]: r for r in cfg.roles if r not in cfg.transforms}
     if cfg.transforms:
         roles |= dict(zip(cfg.tf_topics, TF_ROLES, strict=True))
-    return roles
+    return roles | {cfg.depth.camera_info: CAMERA_INFO}
 
 
 
@@ -155,10 +160,10 @@ class ReplaySource:
         self.speed = speed
         events = [Event(role, rec.msgtypes[role], m.log_ns, m.msg)
                   for role, messages in rec.messages.items() for m in messages]
-        if cfg.transforms:  # read_recording keeps the TF topics beside the streams
-            events += [Event(role, m.msgtype, m.log_ns, m.msg)
-                       for topic, role in zip(cfg.tf_topics, TF_ROLES, strict=True)
-                       for m in rec.aux.get(topic, [])]
+        aux = dict(zip(cfg.tf_topics, TF_ROLES, strict=True)) if cfg.transforms else {}
+        aux[cfg.depth.camera_info] = CAMERA_INFO  # read_recording keeps these beside the streams
+        events += [Event(role, m.msgtype, m.log_ns, m.msg) for topic, role in aux.items()
+                   for m in rec.aux.get(topic, [])]
         self.events = sorted(events, key=lambda e: e.log_ns)
 
     def __iter__(self) -> Iterator[Event]:
@@ -239,12 +244,11 @@ class FollowSource:
         """The role, type and decoder of a channel mapped to ``role``, checked and decoded as
         ingest's reader does (``pkg/Type`` names normalised, ``[fields]`` roles of any type)."""
         msgtype = normalise_type(schema.name)
-        if role in TF_ROLES:
-            if msgtype != TF_TYPE:
-                raise DataError(f"{self.path}: {channel.topic} carries {msgtype!r}, expected "
-                                f"{TF_TYPE!r}")
-        else:
+        if role not in AUX_TYPES:
             check_type(self.path, self.cfg, role, channel.topic, msgtype)
+        elif msgtype != AUX_TYPES[role]:
+            raise DataError(f"{self.path}: {channel.topic} carries {msgtype!r}, expected "
+                            f"{AUX_TYPES[role]!r}")
         return role, msgtype, lambda rec: decode_message(self.path, schema, channel, rec).msg
 
 
@@ -302,7 +306,9 @@ class Ros2Source:
             QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                        durability=DurabilityPolicy.TRANSIENT_LOCAL)), strict=True))
         for topic, role in topic_roles(self.cfg).items():
-            msgtype = TF_TYPE if role in TF_ROLES else role_spec(role).msgtype
+            if role == CAMERA_INFO:  # the cloud is subscribed as a PointCloud2
+                continue
+            msgtype = AUX_TYPES.get(role) or role_spec(role).msgtype
             schema = Schema(0, msgtype, "ros2msg", msgdef(msgtype).encode())
             decode = DecoderFactory().decoder_for("cdr", schema)
 
@@ -409,8 +415,9 @@ class Synchroniser:
     discarded, as ingest discards them. A role read from TF (``transforms.<role>``) is looked
     up along the tree of the ``tf`` and ``tf_static`` events, as ingest does
     (``ingest.episode.tf_values``); raw gel pictures go through ingest's marker tracker, one
-    at a time (:class:`_GelStream`). Depth images (with their ``CameraInfo``) are refused:
-    online, they are not supported yet.
+    at a time (:class:`_GelStream`); depth images are deprojected with the first
+    ``CameraInfo`` of the ``camera_info`` events (those before it are counted in
+    ``unready``), as ingest does with a log's first.
     """
 
     def __init__(self, cfg: IngestConfig, names: Sequence[str], max_wait_ns: int):
@@ -420,18 +427,25 @@ class Synchroniser:
         self.streams = {r: _Stream() for r in roles if r not in cfg.transforms}
         self.from_tf = [r for r in roles if r in cfg.transforms]  # poses looked up along TF
         self.tree = TransformTree()
+        self.aux: dict[str, list[LogMessage]] = {}  # a depth camera's first CameraInfo
         self.sync = {r: cfg.sync.policy(r) for r in roles}  # policy, ns, ns, Hz
         self.pending: collections.deque[Frame] = collections.deque()
         self._decoders: dict[tuple[str, str], Callable[[Any], Any]] = {}
+        self._aux: dict[tuple[str, str], tuple[str, ...]] = {}  # the decoders' auxiliary topics
+        self.unready = 0  # clouds (depth images) that came before their camera's intrinsics
 
     def push(self, event: Event, wall: float) -> list[Frame]:
         """Add one message (arrived at ``wall``, ``time.perf_counter``); the frames it
         completes, in arrival order."""
-        if event.role in TF_ROLES:
-            if self.from_tf:
-                if event.msgtype != TF_TYPE:
-                    raise DataError(f"{event.role}: message type {event.msgtype!r}, expected "
-                                    f"{TF_TYPE!r}")
+        if event.role in AUX_TYPES:  # TF, a depth camera's intrinsics
+            if event.msgtype != AUX_TYPES[event.role]:
+                raise DataError(f"{event.role}: message type {event.msgtype!r}, expected "
+                                f"{AUX_TYPES[event.role]!r}")
+            if event.role == CAMERA_INFO:  # ingest deprojects with the log's first one
+                topic = self.cfg.depth.camera_info
+                self.aux.setdefault(topic, [LogMessage(topic, event.msgtype, event.log_ns,
+                                                       event.msg)])
+            elif self.from_tf:
                 self.tree.add(event.msg, static=event.role == TF_ROLES[1])
             return self._release(event.log_ns, time.perf_counter())
         if event.role != REFERENCE and event.role not in self.streams:
@@ -439,6 +453,9 @@ class Synchroniser:
         decode = self._decoder(event.role, event.msgtype)
         stamp = stamp_ns(event.msg) or event.log_ns  # ingest.sync.effective_stamps' rule
         if event.role == REFERENCE:
+            if any(topic not in self.aux for topic in self._aux[event.role, event.msgtype]):
+                self.unready += 1  # a depth image before the camera's intrinsics
+                return self._release(event.log_ns, time.perf_counter())
             try:
                 columns = decode(event.msg)
             except ValueError as exc:
@@ -458,11 +475,8 @@ class Synchroniser:
             if found is None:
                 known = " or ".join(repr(t) for t in decoders(role)) or "none"
                 raise DataError(f"{role}: message type {msgtype!r}, expected {known}")
-            if found.aux(self.cfg):
-                raise ConfigError(f"{role}: {msgtype} is decoded with auxiliary topics (depth "
-                                  "images and their CameraInfo); unic live takes point clouds "
-                                  "only, not yet these")
-            context = Context(self.cfg, role)
+            self._aux[role, msgtype] = found.aux(self.cfg)
+            context = Context(self.cfg, role, self.aux)
             self._decoders[role, msgtype] = (_GelStream(found.fn, context) if found.sequence
                                              else functools.partial(_call, found.fn, context))
         return self._decoders[role, msgtype]
@@ -779,13 +793,15 @@ def _listening(port: int) -> bool:
 @dataclass
 class LiveReport:
     """What a live run did: clouds synchronised (``frames``), frames served, dropped by the
-    queue and rejected (too few points in the crop, as ingest drops them), and per stage
+    queue and rejected (too few points in the crop, as ingest drops them), depth images that
+    came before their camera's intrinsics (``unready``), and per stage
     (:data:`STAGES`) the latency of every served frame, ms."""
 
     frames: int = 0
     served: int = 0
     dropped: int = 0
     rejected: int = 0
+    unready: int = 0  # depth images before the camera's first CameraInfo
     latency: dict[str, list[float]] = field(default_factory=lambda: {s: [] for s in STAGES})
 
     def percentiles(self) -> dict[str, tuple[float, float]]:
@@ -796,7 +812,9 @@ class LiveReport:
     def summary(self) -> str:
         """A few lines for a person: counts, then p50 / p99 per stage."""
         lines = [f"{self.frames} frames, {self.served} served, {self.dropped} dropped (the model "
-                 f"was busy), {self.rejected} rejected (too few points in the crop)",
+                 f"was busy), {self.rejected} rejected (too few points in the crop)"
+                 + (f", {self.unready} depth images before the first CameraInfo"
+                    if self.unready else ""),
                  "latency ms   " + "  ".join(f"{s:>8}" for s in STAGES)]
         stats = self.percentiles()
         for i, name in enumerate(("p50", "p99")):
@@ -866,7 +884,7 @@ def run_live(estimator: ContactEstimator, source: Source, sinks: Sequence[Sink],
         pass
     finally:
         queue.close()
-        report.dropped = queue.dropped
+        report.dropped, report.unready = queue.dropped, sync.unready
         for sink in sinks:
             sink.close()
     if queue.error is not None:

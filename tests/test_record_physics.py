@@ -12,6 +12,7 @@ from record.sim.geometry import Body, Part
 from record.sim.objects import GRASPED, Gripper, environment_object, grasped_object
 from record.sim.physics import GRAVITY, object_wrench, pad_loads
 from record.sim.rig import (
+    WORKSPACE_CENTRE,
     CameraPath,
     EpisodeSpec,
     SensorModel,
@@ -365,3 +366,16 @@ def test_tripod_stations_hold_one_placement_for_a_run_of_episodes():
     np.testing.assert_allclose(eyes[0], eyes[1])  # the same tripod for the run ...
     assert np.linalg.norm(eyes[0] - eyes[2]) > 1e-3  # ... another one later
     assert all(s.station_seed is None for s in plan_episodes(load_rig_config("tiny"), 3))
+
+
+def test_a_placement_looks_near_the_contact_or_at_the_workspace_centre():
+    base = load_rig_config("tiny")
+    spec = next(s for s in plan_episodes(base, seed=3) if s.scenario == "table")
+    for aim_at_workspace in (False, True):
+        cfg = merge(base, {"camera": {"aim_at_workspace": aim_at_workspace}})
+        scen, rng = _build(spec, cfg, spec.frames / cfg.timing.rate_hz)
+        centre = WORKSPACE_CENTRE if aim_at_workspace else scen.target
+        camera = CameraPath(scen, cfg, False, rng, 1.0)
+        offset = camera.target - centre
+        assert np.abs(offset[:2]).max() <= cfg.camera.target_jitter and offset[2] == 0.0
+    assert np.linalg.norm(scen.target[:2] - WORKSPACE_CENTRE[:2]) > cfg.camera.target_jitter

@@ -95,7 +95,11 @@ class CameraConfig:
     episode draws its own placement when ``stations`` is 0 (the paper's randomised viewpoints:
     no placement of a validation episode occurs in training); with ``stations`` = k, k
     placements are drawn once per recording and each is kept for a run of consecutive
-    episodes, looking at the workspace centre (a lab that sets its tripod up k times).
+    episodes, looking at the workspace centre (a lab that sets its tripod up k times). A
+    per-episode placement looks near the episode's contact (within ``target_jitter``), as a
+    person aims a camera at the task they set up; ``aim_at_workspace`` aims it at the
+    workspace centre instead, as a station is aimed, so that the contact moves in the view as
+    much as a station's (the control of the viewpoint-diversity comparison).
     """
 
     width: int = 212
@@ -113,6 +117,7 @@ class CameraConfig:
     target_jitter: float = 0.05  # the view centre lies within this of the contact, m
     orbit_speed_deg: tuple[float, float] = (5.0, 15.0)  # per second, moving cameras
     stations: int = 0
+    aim_at_workspace: bool = False  # per-episode placements: aimed at the workspace centre
 
     def __post_init__(self) -> None:
         if self.width < 8 or self.height < 8:

@@ -153,8 +153,9 @@ class CameraPath:
         if station_seed is not None:  # a tripod set up once for a run of episodes
             self._draw(scen, cfg, moving, np.random.default_rng(station_seed), WORKSPACE_CENTRE)
             return
+        aim = WORKSPACE_CENTRE if cfg.camera.aim_at_workspace else None
         for _ in range(VIEW_ATTEMPTS):
-            self._draw(scen, cfg, moving, rng)
+            self._draw(scen, cfg, moving, rng, aim)
             if all(self._sees_contact(scen, t) for t in ((0.0, duration) if moving else (0.0,))):
                 break
 

@@ -146,7 +146,6 @@ def topic_roles(cfg: IngestConfig) -> dict[str, str]:
     return roles | {cfg.depth.camera_info: CAMERA_INFO}
 
 
-
 class ReplaySource:
     """A recorded MCAP file or rosbag2 folder, its messages at their log times divided by
     ``speed`` (0: as fast as possible)."""
@@ -408,10 +407,10 @@ class Synchroniser:
     complete when every stream is decided for it (a sample stamped at or after the cloud's,
     or a next sample at the stream's own rate would be stamped beyond the tolerance; a sample
     overdue by the stream's own delays and jitter counts as lost) or ``max_wait_ns`` of log
-    time have passed since it arrived. A stream's value is then what
-    its ingest policy gives (``sync.streams``: nearest, hold, linear or mean, by
-    ``ingest.sync.resample``, the function ingest calls), else missing; a modality of several
-    columns (tactile) is present when all are. Samples with NaN or infinite values are
+    time have passed since it arrived. A stream's value is then what its ingest policy gives
+    (``sync.streams``: nearest, hold, linear or mean, by ``ingest.sync.resample``, the
+    function ingest calls), else missing; a modality of several columns (tactile) is present
+    when all are. Samples with NaN or infinite values are
     discarded, as ingest discards them. A role read from TF (``transforms.<role>``) is looked
     up along the tree of the ``tf`` and ``tf_static`` events, as ingest does
     (``ingest.episode.tf_values``); raw gel pictures go through ingest's marker tracker, one

@@ -2,6 +2,7 @@
 
     python -m bench.live_latency                       # record 6 long episodes, replay them
     python -m bench.live_latency --recording DIR --run runs/unic/seed0 --minutes 3
+    python -m bench.live_latency --gel-pictures        # tactile from raw gel pictures
 
 Episodes of the simulated rig (``tiny`` preset, ``--episodes`` of about ``--minutes`` in all)
 are recorded into a temporary folder (or ``--recording`` is used) and replayed one after the
@@ -12,7 +13,9 @@ and the total from the cloud's arrival to its predictions written; p50 and p99 o
 frame, frames dropped, against the paper's 1.0-1.5 ms model time and the 100 ms frame budget.
 Goal: p99 below 30 ms end to end, no frame dropped. Weights are random unless ``--run`` names a
 trained model (latency does not depend on them); torch uses ``--threads``, ONNX Runtime one
-thread per single frame (``unic.infer``).
+thread per single frame (``unic.infer``). With ``--gel-pictures`` the rig also records the
+gels' raw pictures (25 Hz) and tactile is read from them, through the marker tracker online,
+as a rig whose GelSight driver publishes pictures would be served.
 """
 
 from __future__ import annotations
@@ -28,8 +31,10 @@ import torch
 
 from bench.common import machine
 from ingest import load_ingest_config
+from ingest.config import IngestConfig
 from record.sim import load_rig_config
 from record.sim.dataset import record_dataset
+from record.sim.rig import GEL_IMAGE_STREAMS
 from store.atomic import write_text_atomic
 from store.modalities import contract_shapes
 from unic.infer import ContactEstimator
@@ -43,14 +48,26 @@ BUDGET_MS = 100.0
 GOAL_P99_MS = 30.0
 
 
-def recording(folder: Path, episodes: int, minutes: float, seed: int) -> list[Path]:
-    """Record ``episodes`` episodes of about ``minutes`` in all at 10 Hz into ``folder``."""
+def recording(folder: Path, episodes: int, minutes: float, seed: int,
+              gel_pictures: bool = False) -> list[Path]:
+    """Record ``episodes`` episodes of about ``minutes`` in all at 10 Hz into ``folder`` (with
+    the gels' raw pictures beside their marker fields if ``gel_pictures``)."""
     frames = round(minutes * 600 / episodes) + 5
     cfg = load_rig_config("tiny", overrides={"dataset": {
         "seen_episodes": episodes, "unseen_episodes": 0, "frames": [frames, frames + 10],
-        "no_contact_frames": [frames, frames + 10]}})
+        "no_contact_frames": [frames, frames + 10]},
+        "gel_images": {"enabled": gel_pictures}})
     record_dataset(cfg, folder, seed)
     return sorted(folder.glob("*.mcap"))
+
+
+def ingest_config(gel_pictures: bool) -> IngestConfig:
+    """The default ingest config; with ``gel_pictures``, tactile read from the gels' raw
+    pictures (tracked online by ``unic live``) instead of their marker fields."""
+    if not gel_pictures:
+        return load_ingest_config()
+    return load_ingest_config(overrides={"topics": {
+        f"tactile_{pad}": GEL_IMAGE_STREAMS[f"gel_image_{pad}"][0] for pad in ("left", "right")}})
 
 
 def estimator(run: str | None, backend: str | None) -> ContactEstimator:
@@ -71,15 +88,18 @@ def main() -> None:
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--backend", choices=("onnx", "trace", "eager"))
     p.add_argument("--seed", type=int, default=3)
+    p.add_argument("--gel-pictures", action="store_true",
+                   help="serve tactile from the gels' raw pictures (25 Hz), tracked online")
     p.add_argument("--json", help="write the figures to this file")
     args = p.parse_args()
     torch.set_num_threads(args.threads)
     print(machine() + f"; torch {torch.__version__}, {args.threads} threads")
     with tempfile.TemporaryDirectory(prefix="unic-live-bench-") as tmp:
         files = (sorted(args.recording.glob("*.mcap")) if args.recording
-                 else recording(Path(tmp) / "rec", args.episodes, args.minutes, args.seed))
+                 else recording(Path(tmp) / "rec", args.episodes, args.minutes, args.seed,
+                                args.gel_pictures))
         est = estimator(args.run, args.backend)
-        cfg, live = load_ingest_config(), LiveConfig(speed=1.0)
+        cfg, live = ingest_config(args.gel_pictures), LiveConfig(speed=1.0)
         total, replayed = LiveReport(), 0.0
         for i, path in enumerate(files):
             source = ReplaySource(path, cfg, live.speed)

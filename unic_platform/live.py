@@ -159,9 +159,9 @@ class ReplaySource:
         self.speed = speed
         events = [Event(role, rec.msgtypes[role], m.log_ns, m.msg)
                   for role, messages in rec.messages.items() for m in messages]
-        aux = dict(zip(cfg.tf_topics, TF_ROLES, strict=True)) if cfg.transforms else {}
-        aux[cfg.depth.camera_info] = CAMERA_INFO  # read_recording keeps these beside the streams
-        events += [Event(role, m.msgtype, m.log_ns, m.msg) for topic, role in aux.items()
+        # TF and CameraInfo: read_recording keeps them beside the streams
+        events += [Event(role, m.msgtype, m.log_ns, m.msg)
+                   for topic, role in topic_roles(cfg).items() if role in AUX_TYPES
                    for m in rec.aux.get(topic, [])]
         self.events = sorted(events, key=lambda e: e.log_ns)
 
@@ -381,19 +381,20 @@ class _Stream:
         self.stamps.insert(i, stamp)
         self.values.insert(i, value)
 
-    def period(self, default: int) -> int:
-        """The stream's own period (median of its last five stamp steps), ns; ``default``
-        (the configured rate's) until it has three: a stream's first step can be anything (a
-        gel's unloaded reference picture, taken before the episode)."""
-        steps = np.diff(self.stamps[-6:])
-        return int(np.median(steps)) if len(steps) >= 3 else default
+    def timing(self, default: int) -> tuple[int, int]:
+        """The stream's own period and how long after its stamp a sample that has not come is
+        taken as lost (ns).
 
-    def overdue(self, period: int) -> int:
-        """How long after its stamp a sample that has not arrived is taken as lost (ns): the
-        stream's largest recent delay and stamp jitter (a step's deviation from the period),
-        and a tenth of the period for what those have not shown yet."""
-        jitter = np.abs(np.diff(self.stamps[-6:]) - period).max(initial=0)
-        return max(self.delays, default=0) + int(jitter) + period // 10
+        The period is the median of the last five stamp steps; ``default`` (the configured
+        rate's) until there are three: a stream's first step can be anything (a gel's unloaded
+        reference picture, taken before the episode). The margin is the stream's largest
+        recent delay and stamp jitter (a step's deviation from the period), and a tenth of the
+        period for what those have not shown yet.
+        """
+        steps = np.diff(self.stamps[-6:])
+        period = int(np.median(steps)) if len(steps) >= 3 else default
+        jitter = int(np.abs(steps - period).max(initial=0))
+        return period, max(self.delays, default=0) + jitter + period // 10
 
     def drop_before(self, stamp: int) -> None:
         i = bisect.bisect_left(self.stamps, stamp)
@@ -502,10 +503,10 @@ class Synchroniser:
         """None when every stream's value for ``frame`` is final at log time ``clock_ns``: a
         sample has come at or past what its policy reads (the stamp; its end of the window for
         ``mean``), or the next one, at the stream's own rate, would come too late to be used.
-        A sample not come by its stamp plus :meth:`_Stream.overdue` is taken as lost (the
-        sensors drop messages), so the next is a period later. A pose read from TF is final
-        once its chain's moving edges have a sample at or past the stamp. Else the log time at
-        which the earliest awaited sample will be overdue (the cap, for TF)."""
+        A sample not come by its stamp plus its margin (:meth:`_Stream.timing`) is taken as
+        lost (the sensors drop messages), so the next is a period later. A pose read from TF
+        is final once its chain's moving edges have a sample at or past the stamp. Else the
+        log time at which the earliest awaited sample will be overdue (the cap, for TF)."""
         until = None
         for role, stream in self.streams.items():
             if not stream.stamps:
@@ -516,8 +517,8 @@ class Synchroniser:
             last = stream.stamps[-1]
             if last >= reach:
                 continue
-            period = stream.period(round(1e9 / rate_hz))
-            late, due = stream.overdue(period), last + period
+            period, late = stream.timing(round(1e9 / rate_hz))
+            due = last + period
             if due + late < clock_ns:  # lost: the next ones come a period apart
                 due += ((clock_ns - due - late) // period + 1) * period
             if due <= horizon:

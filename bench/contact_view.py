@@ -29,6 +29,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from bench.common import machine
+from bench.signal_information import contact_centroids
 from store import open_store
 from store.atomic import write_text_atomic
 
@@ -36,13 +37,10 @@ from store.atomic import write_text_atomic
 def contact_view(store: Path) -> dict:
     """The spread and visibility figures of one store's contact frames (mm)."""
     frames = open_store(store).frames()
-    offsets = frames.contact_offsets
-    rows = np.flatnonzero(np.diff(offsets) > 0)
+    rows, centroid = contact_centroids(frames)  # (C,), (C, 3)
     if not len(rows):
         raise SystemExit(f"error: {store}: no frame with annotated contact points")
-    points = frames.values["points"]  # (F, M, 3) m, camera frame
-    centroid = np.stack([frames.contact_values[offsets[i]:offsets[i + 1]].mean(0)
-                         for i in rows])  # (C, 3)
+    points, offsets = frames.values["points"], frames.contact_offsets  # (F, M, 3) m, camera
     relative = centroid - points[rows].mean(1)
     nearest = np.array([cKDTree(points[i]).query(frames.contact_values[
         offsets[i]:offsets[i + 1]])[0].min() for i in rows]) * 1e3  # (C,) mm

@@ -63,20 +63,25 @@ class Task:
     target: np.ndarray
 
 
+def contact_centroids(frames: FrameArrays) -> tuple[np.ndarray, np.ndarray]:
+    """The contact frames (C,) (those with annotated contact points) and the centroid of each
+    one's points, (C, 3) m in the camera frame."""
+    offsets = frames.contact_offsets
+    rows = np.flatnonzero(np.diff(offsets) > 0)
+    centroid = np.stack([frames.contact_values[offsets[i]:offsets[i + 1]].mean(0)
+                         for i in rows]) if len(rows) else np.zeros((0, 3))
+    return rows, centroid
+
+
 def contact_task(frames: FrameArrays) -> Task:
     """The contact centroid of the contact frames: in the gripper frame where the store has
     the TCP pose (for the frames that have it), else in the camera frame."""
-    counts = np.diff(frames.contact_offsets)
-    rows = np.flatnonzero(counts > 0)
+    rows, centroid = contact_centroids(frames)
     tcp = frames.present.get("tcp_pose")
     gripper = tcp is not None and tcp[rows].mean() > 0.5  # a store that logs it
-    if gripper:
-        rows = rows[tcp[rows]]
-    centroid = np.stack([frames.contact_values[frames.contact_offsets[i]:
-                                               frames.contact_offsets[i + 1]].mean(0)
-                         for i in rows]) if len(rows) else np.zeros((0, 3))
     if not gripper:
         return Task("contact point", "camera", rows, centroid)
+    rows, centroid = rows[tcp[rows]], centroid[tcp[rows]]  # the frames with the pose
     pose = frames.values["tcp_pose"][rows].astype(np.float64)  # (F, 7): TCP in the camera
     rot = Rotation.from_quat(pose[:, 3:])  # TCP axes -> camera axes
     return Task("contact point", "gripper", rows, rot.inv().apply(centroid - pose[:, :3]))

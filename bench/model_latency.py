@@ -20,8 +20,11 @@ the same process. Variants:
 - ``trace``: ``skip`` traced by TorchScript and frozen (the inference API's ``trace`` backend,
   numpy in);
 - ``onnxruntime``: the model exported by ``torch.export`` to ONNX, in ONNX Runtime with
-  ``present`` an input (the inference API's ``onnx`` backend, its default on the CPU; one
-  intra-op thread at batch 1, whatever ``--threads`` says);
+  ``present`` an input and the point encoder's cells computed before it by the compiled
+  kernel (the inference API's ``onnx`` backend, its default on the CPU; one intra-op thread
+  at batch 1, whatever ``--threads`` says);
+- ``onnxruntime_2t``: the same in a session of two intra-op threads
+  (``ContactEstimator(..., threads=2)``);
 - ``estimator``: ``ContactEstimator.predict`` end to end on an already sampled cloud (input
   checks, numpy in and out, the patch), default backend;
 - ``compile`` (with ``--compile``): ``torch.compile`` of ``skip`` (inductor, C++ codegen).
@@ -120,7 +123,8 @@ def variants(model: UNIC, removed: tuple[str, ...], compile_: bool
     given = {k: v.numpy() for k, v in x.items() if k not in removed}  # (1, ...) arrays
     est = ContactEstimator(model, backend="onnx")  # the API's default on the CPU
     runners = {"trace": ContactEstimator(model, backend="trace")._runner(removed),
-               "onnx": est._runner(removed)}  # the inference API's forward passes (one export)
+               "onnx": est._runner(removed),  # the inference API's forward passes
+               "onnx_2t": ContactEstimator(model, backend="onnx", threads=2)._runner(removed)}
     one = {k: v[0] for k, v in given.items()}
 
     def no_grad(f: Callable[[], object]) -> Callable[[], object]:
@@ -142,6 +146,7 @@ def variants(model: UNIC, removed: tuple[str, ...], compile_: bool
         "concat_head": inference(lambda: concat(x, present, skip=removed)),
         "trace": inference(lambda: runners["trace"](given, 1)),
         "onnxruntime": inference(lambda: runners["onnx"](given, 1)),
+        "onnxruntime_2t": inference(lambda: runners["onnx_2t"](given, 1)),
         "estimator": lambda: est.predict(**one, sampled=True),
     }
     if compile_:
@@ -151,7 +156,7 @@ def variants(model: UNIC, removed: tuple[str, ...], compile_: bool
         out["compile"] = inference(lambda: compiled(*args))
     with torch.inference_mode():
         ref = model(x, present)
-        for name in ("skip", "concat_head", "trace", "onnxruntime", "compile"):
+        for name in ("skip", "concat_head", "trace", "onnxruntime", "onnxruntime_2t", "compile"):
             if name in out:
                 err = (out[name]() - ref).abs().max().item()
                 assert err < 1e-5, f"{name} differs from eager by {err}"

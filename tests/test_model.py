@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 import torch
 
 from store.modalities import contract_shapes
 from unic.config import METHODS, TrainConfig, method_model
+from unic.kernels import point_cells
 from unic.model import UNIC, ModelConfig, group_points
 
 SHAPES = contract_shapes()
@@ -116,6 +118,45 @@ def test_group_points_partitions_the_cloud_independent_of_order():
     assert torch.equal((w > 0).sum(1), torch.ones(2, 500, dtype=torch.long))  # one cell/point
     perm = torch.randperm(500)
     assert torch.allclose(w[:, :, perm], group_points(xyz[:, perm], 6)[0])
+
+
+def test_each_point_is_in_the_cell_of_its_nearest_centre():
+    xyz = torch.rand(2, 300, 3)
+    _, cell = group_points(xyz, 5)
+    # Brute force: the farthest-point centres one by one, then each point's nearest centre
+    # by exact distances.
+    first = (xyz - xyz.mean(1, keepdim=True)).square().sum(-1).argmax(1)
+    picks = [first]
+    nearest = (xyz - xyz[torch.arange(2), first][:, None]).square().sum(-1)
+    for _ in range(4):
+        picks.append(nearest.argmax(1))
+        nearest = torch.minimum(nearest, (xyz - xyz[torch.arange(2), picks[-1]][:, None])
+                                .square().sum(-1))
+    centres = xyz[torch.arange(2)[:, None], torch.stack(picks, 1)]  # (B, 5, 3)
+    assert torch.equal(cell, torch.cdist(xyz, centres, compute_mode="donot_use_mm_for_euclid_"
+                                         "dist").argmin(-1))
+
+
+@pytest.mark.parametrize("cloud", ["random", "on a 1 mm grid", "few distinct points"])
+def test_the_compiled_kernel_makes_the_cells_the_model_makes(cloud):
+    # The ONNX backend feeds the graph the kernel's cells: they must be the torch code's
+    # exactly, ties (points on a grid, duplicated padding) included, or maps differ.
+    rng = np.random.default_rng(3)
+    xyz = (rng.normal(size=(4, 1024, 3)) * [0.05, 0.03, 0.08] + [0.0, 0.02, 0.6])
+    if cloud == "on a 1 mm grid":
+        xyz = np.round(xyz, 3)
+    elif cloud == "few distinct points":
+        xyz[:, 7:] = xyz[:, :1]
+    xyz = xyz.astype(np.float32)
+    mean, std = np.array([0.01, 0.02, 0.55], np.float32), np.array([0.04, 0.03, 0.1], np.float32)
+    normed = (torch.from_numpy(xyz) - torch.from_numpy(mean)) / torch.from_numpy(std)
+    cell = point_cells(xyz, mean, std, 16)
+    assert np.array_equal(cell, group_points(normed, 16)[1].numpy())
+    model = UNIC(ModelConfig(), SHAPES).eval()
+    x = frames(4)
+    x["inputs"]["points"] = normed  # the model's normaliser is the identity until trained
+    with torch.no_grad():
+        assert torch.equal(run(model, x, cell=torch.from_numpy(cell)), run(model, x))
 
 
 @pytest.mark.parametrize("pool", ["mean", "max"])

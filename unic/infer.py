@@ -41,6 +41,7 @@ from store.modalities import REFERENCE, modalities
 from store.preprocess import Preprocess, crop, frame_rng, sample
 from unic.checkpoint import Checkpoint, build_model, read_checkpoint
 from unic.heads import Prediction
+from unic.kernels import point_cells
 from unic.model import UNIC, ModelConfig
 
 __all__ = ["BACKENDS", "Backend", "ContactEstimator", "InputError", "Skipping",
@@ -64,18 +65,19 @@ class InputError(DataError, ValueError):
 class Skipping(torch.nn.Module):
     """``model`` with the modalities ``skip`` missing from every frame (encoders not run), on
     positional tensors (what tracing and exporting take): the inputs of ``used`` in order, then
-    ``present`` (B, len(used)) bool."""
+    ``present`` (B, len(used)) bool, then (``cells``) each point's cell (B, M) int64 of
+    :func:`unic.kernels.point_cells`."""
 
-    def __init__(self, model: UNIC, skip: tuple[str, ...]) -> None:
+    def __init__(self, model: UNIC, skip: tuple[str, ...], cells: bool = False) -> None:
         super().__init__()
-        self.model, self.skip = model, skip
+        self.model, self.skip, self.cells = model, skip, cells
         self.used = [n for n in model.cfg.modalities if n not in skip or n == REFERENCE]
 
     def forward(self, *args: Tensor) -> Tensor:
-        *values, present = args
+        *values, present = args[:-1] if self.cells else args
         inputs = dict(zip(self.used, values, strict=True))
         flags = {n: present[:, i] for i, n in enumerate(self.used)}
-        return self.model(inputs, flags, skip=self.skip)
+        return self.model(inputs, flags, skip=self.skip, cell=args[-1] if self.cells else None)
 
 
 class ContactEstimator:
@@ -85,12 +87,13 @@ class ContactEstimator:
     ``preprocess`` is the crop and sampling a raw cloud gets (the training store's; defaults
     if not given), ``checkpoint`` the :class:`~unic.checkpoint.Checkpoint` the model was loaded
     from (``meta["method"]``, ``train_config()``) or None, and ``preprocess_source`` where
-    :meth:`load` found the preprocessing (see :meth:`Checkpoint.preprocess`).
+    :meth:`load` found the preprocessing (see :meth:`Checkpoint.preprocess`). ``threads`` is
+    the ONNX Runtime intra-op thread count for single frames (see :func:`_ort_session`).
     """
 
     def __init__(self, model: UNIC, device: str | torch.device = "cpu",
                  backend: Backend | None = None, checkpoint: Checkpoint | None = None,
-                 preprocess: Preprocess | None = None):
+                 preprocess: Preprocess | None = None, threads: int = 1):
         self.device = torch.device(device)
         backend = backend or ("onnx" if self.device.type == "cpu" else "trace")
         if backend not in BACKENDS:
@@ -104,19 +107,22 @@ class ContactEstimator:
         self.checkpoint = checkpoint
         self.preprocess = preprocess or Preprocess()
         self.preprocess_source = "given" if preprocess else "defaults"
+        if threads < 1:
+            raise ConfigError(f"threads must be >= 1, got {threads}")
+        self.threads = threads
         self._runners: dict[tuple[str, ...], Runner] = {}
 
     @classmethod
     def load(cls, checkpoint: str | Path, device: str | torch.device = "cpu",
              backend: Backend | None = None, expected: ModelConfig | None = None,
-             warm_up: bool = True) -> ContactEstimator:
+             warm_up: bool = True, threads: int = 1) -> ContactEstimator:
         """Load a checkpoint file or run folder, and (``warm_up``) prepare the fast path for
         frames with every modality, so that the first :meth:`predict` is as fast as the
         hundredth. Raises :class:`store.errors.CheckpointError`, also when ``expected`` is
         given and the checkpoint's architecture differs from it."""
         ckpt = read_checkpoint(checkpoint)
         preprocess, source = ckpt.preprocess()
-        est = cls(build_model(ckpt, expected), device, backend, ckpt, preprocess)
+        est = cls(build_model(ckpt, expected), device, backend, ckpt, preprocess, threads)
         est.preprocess_source = source
         if warm_up:
             est.warm_up()
@@ -213,8 +219,16 @@ class ContactEstimator:
     def _torch_args(self, module: Skipping, values: dict[str, np.ndarray],
                     batch: int) -> tuple[Tensor, ...]:
         tensors = [torch.from_numpy(values[n]).to(self.device) for n in module.used]
-        return (*tensors, torch.ones(batch, len(module.used), dtype=torch.bool,
-                                     device=self.device))
+        tensors.append(torch.ones(batch, len(module.used), dtype=torch.bool, device=self.device))
+        if module.cells:
+            tensors.append(torch.from_numpy(self._cells(values[REFERENCE])).to(self.device))
+        return tuple(tensors)
+
+    def _cells(self, points: np.ndarray) -> np.ndarray:
+        """Each point's cell (B, M) in the point encoder for the sampled clouds ``points``."""
+        norm = self.model.norm[REFERENCE]
+        return point_cells(points, norm.mean.cpu().numpy(), norm.std.cpu().numpy(),
+                           self.model.cfg.tokens)
 
     def _eager(self, skip: tuple[str, ...]) -> Runner:
         module = Skipping(self.model, skip).eval()
@@ -233,12 +247,13 @@ class ContactEstimator:
 
     def _onnx(self, skip: tuple[str, ...]) -> Runner:
         """The model exported by ``torch.export`` to ONNX (``present`` an input) in ONNX
-        Runtime: single frames in a graph of static batch 1 in a session of one thread, batches
-        in a graph of dynamic batch size in a session of torch's thread count, exported on the
-        first batch (see :func:`_ort_session`)."""
-        module = Skipping(self.model, ()).eval()
+        Runtime: single frames in a graph of static batch 1 in a session of ``threads``,
+        batches in a graph of dynamic batch size in a session of torch's thread count, exported
+        on the first batch (see :func:`_ort_session`). The point encoder's cells are computed
+        before the graph by a compiled kernel (:mod:`unic.kernels`) and fed to it."""
+        module = Skipping(self.model, (), cells=True).eval()
         shapes = self.model.shapes
-        single = _ort_session(self._export(module, dynamic=False), 1)
+        single = _ort_session(self._export(module, dynamic=False), self.threads)
         batched: list[Any] = []  # its session, made on the first batch
 
         def run(values: dict[str, np.ndarray], batch: int) -> Tensor:
@@ -246,6 +261,7 @@ class ContactEstimator:
                     for n in module.used}
             feed["present"] = np.repeat(np.array([[n in values for n in module.used]]), batch,
                                         axis=0)  # (B, K)
+            feed["cell"] = self._cells(values[REFERENCE])
             if batch > 1 and not batched:
                 batched.append(_ort_session(self._export(module, dynamic=True),
                                             torch.get_num_threads()))
@@ -260,6 +276,7 @@ class ContactEstimator:
         example = self._torch_args(module, self._example(size), size)
         batch = torch.export.Dim("batch", min=1, max=4096)
         dims = (tuple({0: batch} for _ in example),) if dynamic else None
+        names = [*module.used, "present", *(["cell"] if module.cells else [])]
         # The exporter's notes ("torchvision is not installed", onnx_ir's hundreds of INFO
         # lines on merged initialisers) are not the user's: errors only, during the export.
         loggers = [logging.getLogger(n) for n in ("torch.onnx", "onnx_ir", "onnxscript")]
@@ -269,8 +286,7 @@ class ContactEstimator:
         try:
             with warnings.catch_warnings(), torch.no_grad():
                 warnings.simplefilter("ignore")
-                program = torch.onnx.export(module, example, dynamo=True,
-                                            input_names=[*module.used, "present"],
+                program = torch.onnx.export(module, example, dynamo=True, input_names=names,
                                             output_names=["out"], verbose=False,
                                             dynamic_shapes=dims)
         finally:

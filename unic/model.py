@@ -115,19 +115,25 @@ class ModelConfig:
             raise ValueError("pointnet and head_hidden need at least one positive width")
 
 
-def group_points(xyz: Tensor, groups: int) -> tuple[Tensor, Tensor]:
+def group_points(xyz: Tensor, groups: int,
+                 cell: Tensor | None = None) -> tuple[Tensor, Tensor]:
     """Split each cloud into ``groups`` downsampled subsets: weights (B, groups, M) and each
     point's subset (B, M).
 
     The subsets are the Voronoi cells of ``groups`` farthest-point-sampled centres (the first
     centre is the point farthest from the centroid, so the result does not depend on the order
-    of the points). Row g of the weights averages over cell g: ``weights @ features`` is the
-    mean feature of each cell. Computed without gradient; ``xyz`` is (B, M, 3).
+    of the points; a point as far from two centres belongs to the first). Row g of the weights
+    averages over cell g: ``weights @ features`` is the mean feature of each cell. Computed
+    without gradient; ``xyz`` is (B, M, 3). ``cell`` (B, M) is each point's subset if already
+    known (the deployment path computes it outside the graph, :func:`unic.kernels.point_cells`).
     """
     with torch.no_grad():
-        first = (xyz - xyz.mean(1, keepdim=True)).square().sum(-1).argmax(1)  # (B,)
-        centres = farthest_points(xyz, groups, first)  # (B, G, 3)
-        cell = torch.cdist(xyz, centres).argmin(-1)  # (B, M)
+        if cell is None:
+            first = (xyz - xyz.mean(1, keepdim=True)).square().sum(-1).argmax(1)  # (B,)
+            centres = farthest_points(xyz, groups, first)  # (B, G, 3)
+            # Squared distances summed x, y, z, as the sampling's: exact, so the compiled
+            # kernel assigns every point as this does (cdist's matmul form rounds otherwise).
+            cell = (xyz[:, :, None] - centres[:, None]).square().sum(-1).argmin(-1)  # (B, M)
         onehot = F.one_hot(cell, groups).to(xyz.dtype).transpose(1, 2)  # (B, G, M)
         # A cell can be empty only when the cloud has fewer than G distinct points (padding):
         # it then averages nothing (a zero token) rather than 0 / 0.
@@ -151,8 +157,9 @@ class PointEncoder(nn.Module):
         self.proj = nn.Linear(cfg.pointnet[-1], cfg.width)
         self.where = mlp(3, cfg.width, cfg.width)
 
-    def forward(self, xyz: Tensor) -> Tensor:
-        weights, cell = group_points(xyz, self.tokens)  # (B, T, M) rows average a cell; (B, M)
+    def forward(self, xyz: Tensor, cell: Tensor | None = None) -> Tensor:
+        """Tokens of the clouds ``xyz`` (B, M, 3); ``cell``: see :func:`group_points`."""
+        weights, cell = group_points(xyz, self.tokens, cell)  # (B, T, M) cell means; (B, M)
         centres = weights @ xyz  # (B, T, 3)
         local = xyz - torch.gather(centres, 1, cell[..., None].expand(-1, -1, 3))  # (B, M, 3)
         *hidden, last = self.point_mlp
@@ -279,12 +286,13 @@ class UNIC(nn.Module):
             norm.std.copy_(torch.where(std < 1e-6, torch.ones_like(std), std))
 
     def tokenize(self, inputs: Mapping[str, Tensor], present: Mapping[str, Tensor],
-                 skip: Collection[str] = ()) -> Tensor:
+                 skip: Collection[str] = (), cell: Tensor | None = None) -> Tensor:
         """Tokens (B, N, D) of the model's normalised inputs; a missing one gets the mask token.
 
         ``present[name]`` (B,) marks per frame whether a modality exists; ``skip`` names
         modalities missing from the whole batch, whose encoders are then not run at all (same
-        result).
+        result). ``cell`` (B, M), if given, is each point's cell in the cloud's encoder (see
+        :func:`group_points`).
         """
         B, T, D = present[REFERENCE].shape[0], self.cfg.tokens, self.cfg.width
         mask = self.mask_token.expand(B, T, D)  # (B, T, D)
@@ -293,7 +301,8 @@ class UNIC(nn.Module):
             if name in skip:
                 parts.append(mask)
                 continue
-            tokens = self.encoders[name](inputs[name])  # (B, T, D)
+            tokens = (self.encoders[name](inputs[name], cell) if name == REFERENCE
+                      else self.encoders[name](inputs[name]))  # (B, T, D)
             here = present[name][:, None, None]  # (B, 1, 1)
             parts.append(torch.where(here, tokens, mask))
         return torch.cat(parts, 1)  # (B, N, D)
@@ -316,19 +325,21 @@ class UNIC(nn.Module):
         return torch.where(masked[..., None], self.mask_token, tokens)
 
     def forward(self, inputs: Mapping[str, Tensor], present: Mapping[str, Tensor],
-                generator: torch.Generator | None = None, skip: Collection[str] = ()) -> Tensor:
+                generator: torch.Generator | None = None, skip: Collection[str] = (),
+                cell: Tensor | None = None) -> Tensor:
         """The head's output (e.g. the affordance map (B, M) in [-1, 1]) for raw ``inputs``
         (modality -> (B, *shape)) and ``present`` (modality -> (B,) bool).
 
         In training mode the head gives what its loss needs (the map unclamped) and, with
         ``mask_ratio > 0``, tokens are masked at random (drawn from ``generator``). Inputs of
-        modalities the model does not use, or that ``skip`` names, are not read.
+        modalities the model does not use, or that ``skip`` names, are not read. ``cell``:
+        each point's cell if already known (see :func:`group_points`).
         """
         if self.cfg.missing == "zeros":
             inputs, present, skip = self._zero_filled(inputs, present, skip)
         normed = {name: self.norm[name](inputs[name]) for name in self.cfg.modalities
                   if name not in skip or name == REFERENCE}
-        tokens = self.tokenize(normed, present, skip)  # (B, N, D)
+        tokens = self.tokenize(normed, present, skip, cell)  # (B, N, D)
         if self.training and self.masked_fusion:
             tokens = self.random_mask(tokens, generator)
         x = tokens + self.slot_embedding  # (B, N, D)

@@ -132,8 +132,10 @@ def group_points(xyz: Tensor, groups: int,
             first = (xyz - xyz.mean(1, keepdim=True)).square().sum(-1).argmax(1)  # (B,)
             centres = farthest_points(xyz, groups, first)  # (B, G, 3)
             # Squared distances summed x, y, z, as the sampling's: exact, so the compiled
-            # kernel assigns every point as this does (cdist's matmul form rounds otherwise).
-            cell = (xyz[:, :, None] - centres[:, None]).square().sum(-1).argmin(-1)  # (B, M)
+            # kernel assigns every point as this does (cdist's matmul form rounds otherwise);
+            # one (B, M, G) term per axis, as fast as cdist (a sum over an axis of 3 is 6x slower).
+            dx, dy, dz = (xyz[..., a, None] - centres[:, None, :, a] for a in range(3))
+            cell = (dx.square() + dy.square() + dz.square()).argmin(-1)  # (B, M)
         onehot = F.one_hot(cell, groups).to(xyz.dtype).transpose(1, 2)  # (B, G, M)
         # A cell can be empty only when the cloud has fewer than G distinct points (padding):
         # it then averages nothing (a zero token) rather than 0 / 0.

@@ -8,7 +8,7 @@ import torch
 
 from store.modalities import contract_shapes
 from unic.config import METHODS, TrainConfig, method_model
-from unic.kernels import point_cells
+from unic.kernels import cell_members
 from unic.model import UNIC, ModelConfig, group_points
 
 SHAPES = contract_shapes()
@@ -111,9 +111,9 @@ def test_split_first_head_layer_equals_the_concatenation():
 
 def test_group_points_partitions_the_cloud_independent_of_order():
     xyz = torch.rand(2, 500, 3)
-    w, cell = group_points(xyz, 6)  # (B, G, M), (B, M)
-    assert w.shape == (2, 6, 500)
-    assert torch.equal(cell, w.argmax(1))
+    w, members = group_points(xyz, 6)  # (B, G, M) each
+    assert w.shape == members.shape == (2, 6, 500)
+    assert torch.equal(members, (w > 0).float())
     assert torch.allclose(w.sum(-1), torch.ones(2, 6))  # each row averages its cell
     assert torch.equal((w > 0).sum(1), torch.ones(2, 500, dtype=torch.long))  # one cell/point
     perm = torch.randperm(500)
@@ -122,7 +122,7 @@ def test_group_points_partitions_the_cloud_independent_of_order():
 
 def test_each_point_is_in_the_cell_of_its_nearest_centre():
     xyz = torch.rand(2, 300, 3)
-    _, cell = group_points(xyz, 5)
+    cell = group_points(xyz, 5)[1].argmax(1)  # (B, M)
     # Brute force: the farthest-point centres one by one, then each point's nearest centre
     # by exact distances.
     first = (xyz - xyz.mean(1, keepdim=True)).square().sum(-1).argmax(1)
@@ -150,13 +150,14 @@ def test_the_compiled_kernel_makes_the_cells_the_model_makes(cloud):
     xyz = xyz.astype(np.float32)
     mean, std = np.array([0.01, 0.02, 0.55], np.float32), np.array([0.04, 0.03, 0.1], np.float32)
     normed = (torch.from_numpy(xyz) - torch.from_numpy(mean)) / torch.from_numpy(std)
-    cell = point_cells(xyz, mean, std, 16)
-    assert np.array_equal(cell, group_points(normed, 16)[1].numpy())
+    members = cell_members(xyz, mean, std, 16)
+    assert np.array_equal(members, group_points(normed, 16)[1].numpy())
     model = UNIC(ModelConfig(), SHAPES).eval()
     x = frames(4)
     x["inputs"]["points"] = normed  # the model's normaliser is the identity until trained
     with torch.no_grad():
-        assert torch.equal(run(model, x, cell=torch.from_numpy(cell)), run(model, x))
+        given = run(model, x, members=torch.from_numpy(members))
+        assert torch.allclose(given, run(model, x), atol=1e-6)  # memory layouts round apart
 
 
 @pytest.mark.parametrize("pool", ["mean", "max"])
@@ -179,8 +180,9 @@ def test_mean_pooling_before_the_last_layer_is_the_mean_of_the_point_features(di
     # empty cells (a cloud of 5 distinct points, 16 cells) included.
     enc = UNIC(ModelConfig(), SHAPES).encoders["points"]
     xyz = torch.rand(2, distinct, 3).repeat(1, 1024 // distinct + 1, 1)[:, :1024]
-    w, cell = group_points(xyz, enc.tokens)
+    w, members = group_points(xyz, enc.tokens)
     centres = w @ xyz
+    cell = members.argmax(1)  # (B, M)
     local = xyz - torch.gather(centres, 1, cell[..., None].expand(-1, -1, 3))
     want = enc.proj(w @ enc.point_mlp(local)) + enc.where(centres)
     assert torch.allclose(enc(xyz), want, atol=1e-5)

@@ -41,7 +41,7 @@ from store.modalities import REFERENCE, modalities
 from store.preprocess import Preprocess, crop, frame_rng, sample
 from unic.checkpoint import Checkpoint, build_model, read_checkpoint
 from unic.heads import Prediction
-from unic.kernels import point_cells
+from unic.kernels import cell_members
 from unic.model import UNIC, ModelConfig
 
 __all__ = ["BACKENDS", "Backend", "ContactEstimator", "InputError", "Skipping",
@@ -65,8 +65,8 @@ class InputError(DataError, ValueError):
 class Skipping(torch.nn.Module):
     """``model`` with the modalities ``skip`` missing from every frame (encoders not run), on
     positional tensors (what tracing and exporting take): the inputs of ``used`` in order, then
-    ``present`` (B, len(used)) bool, then (``cells``) each point's cell (B, M) int64 of
-    :func:`unic.kernels.point_cells`."""
+    ``present`` (B, len(used)) bool, then (``cells``) the cloud encoder's cells (B, T, M) of
+    :func:`unic.kernels.cell_members`."""
 
     def __init__(self, model: UNIC, skip: tuple[str, ...], cells: bool = False) -> None:
         super().__init__()
@@ -77,7 +77,8 @@ class Skipping(torch.nn.Module):
         *values, present = args[:-1] if self.cells else args
         inputs = dict(zip(self.used, values, strict=True))
         flags = {n: present[:, i] for i, n in enumerate(self.used)}
-        return self.model(inputs, flags, skip=self.skip, cell=args[-1] if self.cells else None)
+        return self.model(inputs, flags, skip=self.skip,
+                          members=args[-1] if self.cells else None)
 
 
 class ContactEstimator:
@@ -111,6 +112,7 @@ class ContactEstimator:
             raise ConfigError(f"threads must be >= 1, got {threads}")
         self.threads = threads
         self._runners: dict[tuple[str, ...], Runner] = {}
+        self._cloud_norm: tuple[np.ndarray, np.ndarray] | None = None
 
     @classmethod
     def load(cls, checkpoint: str | Path, device: str | torch.device = "cpu",
@@ -225,10 +227,11 @@ class ContactEstimator:
         return tuple(tensors)
 
     def _cells(self, points: np.ndarray) -> np.ndarray:
-        """Each point's cell (B, M) in the point encoder for the sampled clouds ``points``."""
-        norm = self.model.norm[REFERENCE]
-        return point_cells(points, norm.mean.cpu().numpy(), norm.std.cpu().numpy(),
-                           self.model.cfg.tokens)
+        """The cloud encoder's cells (B, T, M) for the sampled clouds ``points`` (B, M, 3)."""
+        if self._cloud_norm is None:  # read once, as the export reads the weights once
+            norm = self.model.norm[REFERENCE]
+            self._cloud_norm = norm.mean.cpu().numpy(), norm.std.cpu().numpy()
+        return cell_members(points, *self._cloud_norm, self.model.cfg.tokens)
 
     def _eager(self, skip: tuple[str, ...]) -> Runner:
         module = Skipping(self.model, skip).eval()
@@ -261,7 +264,7 @@ class ContactEstimator:
                     for n in module.used}
             feed["present"] = np.repeat(np.array([[n in values for n in module.used]]), batch,
                                         axis=0)  # (B, K)
-            feed["cell"] = self._cells(values[REFERENCE])
+            feed["cells"] = self._cells(values[REFERENCE])
             if batch > 1 and not batched:
                 batched.append(_ort_session(self._export(module, dynamic=True),
                                             torch.get_num_threads()))
@@ -276,7 +279,7 @@ class ContactEstimator:
         example = self._torch_args(module, self._example(size), size)
         batch = torch.export.Dim("batch", min=1, max=4096)
         dims = (tuple({0: batch} for _ in example),) if dynamic else None
-        names = [*module.used, "present", *(["cell"] if module.cells else [])]
+        names = [*module.used, "present", *(["cells"] if module.cells else [])]
         # The exporter's notes ("torchvision is not installed", onnx_ir's hundreds of INFO
         # lines on merged initialisers) are not the user's: errors only, during the export.
         loggers = [logging.getLogger(n) for n in ("torch.onnx", "onnx_ir", "onnxscript")]

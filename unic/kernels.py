@@ -13,34 +13,36 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-__all__ = ["point_cells"]
+__all__ = ["cell_members"]
 
 
-def point_cells(points: np.ndarray, mean: np.ndarray, std: np.ndarray,
-                groups: int) -> np.ndarray:
-    """Each point's cell (B, M) int64 for the clouds ``points`` (B, M, 3) float32, normalised
-    by ``(x - mean) / std``: the cells :func:`unic.model.group_points` makes of the normalised
-    clouds (the Voronoi cells of ``groups`` farthest-point-sampled centres).
+def cell_members(points: np.ndarray, mean: np.ndarray, std: np.ndarray,
+                 groups: int) -> np.ndarray:
+    """The membership (B, ``groups``, M) float32 (1 where point m is in cell g) of the cells of
+    the clouds ``points`` (B, M, 3) float32, normalised by ``(x - mean) / std``: the cells
+    :func:`unic.model.group_points` makes of the normalised clouds (the Voronoi cells of
+    ``groups`` farthest-point-sampled centres).
 
     The same float32 operations in the same order as the torch code, so the same centres and
     cells; ties go to the first index, as torch's ``argmax`` and ``argmin`` break them. The
     centroid's sum runs in float64 and is rounded once: torch's float32 mean is that value but
     in ulp-level cases.
     """
-    cell = np.empty(points.shape[:2], np.int64)
+    members = np.zeros((points.shape[0], groups, points.shape[1]), np.float32)
     _cells(np.ascontiguousarray(points, np.float32), np.asarray(mean, np.float32),
-           np.asarray(std, np.float32), groups, cell)
-    return cell
+           np.asarray(std, np.float32), members)
+    return members
 
 
 @numba.njit(cache=True, nogil=True)
-def _cells(points: np.ndarray, mean: np.ndarray, std: np.ndarray, groups: int,
-           cell: np.ndarray) -> None:
-    B, M = points.shape[0], points.shape[1]
+def _cells(points: np.ndarray, mean: np.ndarray, std: np.ndarray,
+           members: np.ndarray) -> None:
+    B, groups, M = members.shape
     # One array per coordinate, and the minimum and the argmax in separate loops: the
     # distance loop then vectorises (25 µs a cloud, against 32 with both in one loop).
     px, py, pz = np.empty(M, np.float32), np.empty(M, np.float32), np.empty(M, np.float32)
     nearest = np.empty(M, np.float32)  # the squared distance to the nearest chosen centre
+    cell = np.empty(M, np.int64)  # the index of that centre
     for b in range(B):
         tx = ty = tz = 0.0
         for j in range(M):
@@ -61,8 +63,10 @@ def _cells(points: np.ndarray, mean: np.ndarray, std: np.ndarray, groups: int,
                 d = dx * dx + dy * dy + dz * dz
                 closer = d < nearest[j]
                 nearest[j] = d if closer else nearest[j]
-                cell[b, j] = g if closer else cell[b, j]
+                cell[j] = g if closer else cell[j]
             pick = _first_argmax(nearest)  # the next: the point farthest from those chosen
+        for j in range(M):
+            members[b, cell[j], j] = 1.0
 
 
 @numba.njit(cache=True, nogil=True)

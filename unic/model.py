@@ -116,19 +116,19 @@ class ModelConfig:
 
 
 def group_points(xyz: Tensor, groups: int,
-                 cell: Tensor | None = None) -> tuple[Tensor, Tensor]:
-    """Split each cloud into ``groups`` downsampled subsets: weights (B, groups, M) and each
-    point's subset (B, M).
+                 members: Tensor | None = None) -> tuple[Tensor, Tensor]:
+    """Split each cloud into ``groups`` downsampled subsets: weights (B, groups, M) and
+    membership (B, groups, M), 1 where a point is in a subset and 0 elsewhere.
 
     The subsets are the Voronoi cells of ``groups`` farthest-point-sampled centres (the first
     centre is the point farthest from the centroid, so the result does not depend on the order
     of the points; a point as far from two centres belongs to the first). Row g of the weights
     averages over cell g: ``weights @ features`` is the mean feature of each cell. Computed
-    without gradient; ``xyz`` is (B, M, 3). ``cell`` (B, M) is each point's subset if already
-    known (the deployment path computes it outside the graph, :func:`unic.kernels.point_cells`).
+    without gradient; ``xyz`` is (B, M, 3). ``members`` is the membership if already known
+    (the deployment path computes it outside the graph, :func:`unic.kernels.cell_members`).
     """
     with torch.no_grad():
-        if cell is None:
+        if members is None:
             first = (xyz - xyz.mean(1, keepdim=True)).square().sum(-1).argmax(1)  # (B,)
             centres = farthest_points(xyz, groups, first)  # (B, G, 3)
             # Squared distances summed x, y, z, as the sampling's: exact, so the compiled
@@ -136,10 +136,10 @@ def group_points(xyz: Tensor, groups: int,
             # one (B, M, G) term per axis, as fast as cdist (a sum over an axis of 3 is 6x slower).
             dx, dy, dz = (xyz[..., a, None] - centres[:, None, :, a] for a in range(3))
             cell = (dx.square() + dy.square() + dz.square()).argmin(-1)  # (B, M)
-        onehot = F.one_hot(cell, groups).to(xyz.dtype).transpose(1, 2)  # (B, G, M)
+            members = F.one_hot(cell, groups).to(xyz.dtype).transpose(1, 2)  # (B, G, M)
         # A cell can be empty only when the cloud has fewer than G distinct points (padding):
         # it then averages nothing (a zero token) rather than 0 / 0.
-        return onehot / onehot.sum(-1, keepdim=True).clamp_min(1), cell
+        return members / members.sum(-1, keepdim=True).clamp_min(1), members
 
 
 class PointEncoder(nn.Module):
@@ -159,11 +159,13 @@ class PointEncoder(nn.Module):
         self.proj = nn.Linear(cfg.pointnet[-1], cfg.width)
         self.where = mlp(3, cfg.width, cfg.width)
 
-    def forward(self, xyz: Tensor, cell: Tensor | None = None) -> Tensor:
-        """Tokens of the clouds ``xyz`` (B, M, 3); ``cell``: see :func:`group_points`."""
-        weights, cell = group_points(xyz, self.tokens, cell)  # (B, T, M) cell means; (B, M)
+    def forward(self, xyz: Tensor, members: Tensor | None = None) -> Tensor:
+        """Tokens of the clouds ``xyz`` (B, M, 3); ``members``: see :func:`group_points`."""
+        weights, members = group_points(xyz, self.tokens, members)  # (B, T, M) each
         centres = weights @ xyz  # (B, T, 3)
-        local = xyz - torch.gather(centres, 1, cell[..., None].expand(-1, -1, 3))  # (B, M, 3)
+        # Each point's cell centroid by a product with the 0/1 membership: exact, and one
+        # operator where a gather by index needs three.
+        local = xyz - members.transpose(1, 2) @ centres  # (B, M, 3)
         *hidden, last = self.point_mlp
         h = local.flatten(0, 1)  # (B * M, 3): 2-D products, fused with their biases in ONNX
         for layer in hidden:
@@ -171,7 +173,7 @@ class PointEncoder(nn.Module):
         h = h.view(*xyz.shape[:2], -1)  # (B, M, C')
         if self.pool == "max":
             features = last(h)  # (B, M, C)
-            index = cell[..., None].expand(-1, -1, features.shape[-1])  # (B, M, C)
+            index = members.argmax(1)[..., None].expand(-1, -1, features.shape[-1])  # (B, M, C)
             pooled = features.new_full((xyz.shape[0], self.tokens, features.shape[-1]),
                                        -math.inf).scatter_reduce(1, index, features, "amax")
             # An empty cell (padding) pools nothing, a zero feature as the mean gives.
@@ -288,13 +290,13 @@ class UNIC(nn.Module):
             norm.std.copy_(torch.where(std < 1e-6, torch.ones_like(std), std))
 
     def tokenize(self, inputs: Mapping[str, Tensor], present: Mapping[str, Tensor],
-                 skip: Collection[str] = (), cell: Tensor | None = None) -> Tensor:
+                 skip: Collection[str] = (), members: Tensor | None = None) -> Tensor:
         """Tokens (B, N, D) of the model's normalised inputs; a missing one gets the mask token.
 
         ``present[name]`` (B,) marks per frame whether a modality exists; ``skip`` names
         modalities missing from the whole batch, whose encoders are then not run at all (same
-        result). ``cell`` (B, M), if given, is each point's cell in the cloud's encoder (see
-        :func:`group_points`).
+        result). ``members`` (B, T, M), if given, is the membership of the cloud encoder's
+        cells (see :func:`group_points`).
         """
         B, T, D = present[REFERENCE].shape[0], self.cfg.tokens, self.cfg.width
         mask = self.mask_token.expand(B, T, D)  # (B, T, D)
@@ -303,7 +305,7 @@ class UNIC(nn.Module):
             if name in skip:
                 parts.append(mask)
                 continue
-            tokens = (self.encoders[name](inputs[name], cell) if name == REFERENCE
+            tokens = (self.encoders[name](inputs[name], members) if name == REFERENCE
                       else self.encoders[name](inputs[name]))  # (B, T, D)
             here = present[name][:, None, None]  # (B, 1, 1)
             parts.append(torch.where(here, tokens, mask))
@@ -328,20 +330,20 @@ class UNIC(nn.Module):
 
     def forward(self, inputs: Mapping[str, Tensor], present: Mapping[str, Tensor],
                 generator: torch.Generator | None = None, skip: Collection[str] = (),
-                cell: Tensor | None = None) -> Tensor:
+                members: Tensor | None = None) -> Tensor:
         """The head's output (e.g. the affordance map (B, M) in [-1, 1]) for raw ``inputs``
         (modality -> (B, *shape)) and ``present`` (modality -> (B,) bool).
 
         In training mode the head gives what its loss needs (the map unclamped) and, with
         ``mask_ratio > 0``, tokens are masked at random (drawn from ``generator``). Inputs of
-        modalities the model does not use, or that ``skip`` names, are not read. ``cell``:
-        each point's cell if already known (see :func:`group_points`).
+        modalities the model does not use, or that ``skip`` names, are not read. ``members``:
+        the cloud encoder's cells if already known (see :func:`group_points`).
         """
         if self.cfg.missing == "zeros":
             inputs, present, skip = self._zero_filled(inputs, present, skip)
         normed = {name: self.norm[name](inputs[name]) for name in self.cfg.modalities
                   if name not in skip or name == REFERENCE}
-        tokens = self.tokenize(normed, present, skip, cell)  # (B, N, D)
+        tokens = self.tokenize(normed, present, skip, members)  # (B, N, D)
         if self.training and self.masked_fusion:
             tokens = self.random_mask(tokens, generator)
         x = tokens + self.slot_embedding  # (B, N, D)

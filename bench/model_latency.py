@@ -3,9 +3,11 @@
     python -m bench.model_latency                      # default model, 2 threads
     python -m bench.model_latency --compile            # also torch.compile (≈35 s per condition)
     python -m bench.model_latency --sweep              # latency and training speed of other sizes
+    python -m bench.model_latency --onnx-only          # ONNX Runtime and the estimator alone
     python -m bench.model_latency --json out.json
 
-Batch 1, 1,024 points, mean of 100 passes after 20 warm-up passes, per condition. The machine is
+Batch 1, 1,024 points, mean of 100 passes after 20 warm-up passes and at least a quarter second
+of them, per condition. The machine is
 often shared with other jobs, and interference only ever adds time: every variant is timed in
 ``--rounds`` interleaved rounds, and the fastest round (the quiet-machine figure) and the median
 round are reported, with the ratio of the fastest to the eager baseline's fastest, measured in
@@ -101,9 +103,15 @@ class ConcatHead(SamplingHead):
         return self.mlp(F.relu(h)).squeeze(-1).clamp(-1.0, 1.0)  # (B, M)
 
 
-def mean_ms(fn: Callable[[], object], passes: int, warmup: int = 20) -> float:
-    for _ in range(warmup):
+def mean_ms(fn: Callable[[], object], passes: int, warmup: int = 20,
+            settle_s: float = 0.25) -> float:
+    """Mean ms of ``passes`` calls of ``fn`` after at least ``warmup`` calls and ``settle_s``
+    seconds of them: torch's OpenMP threads spin for a while after an eager pass and take the
+    second core from the variant timed next (ONNX Runtime's two threads: 1.11 against 0.78 ms)."""
+    start, done = time.perf_counter(), 0
+    while done < warmup or time.perf_counter() - start < settle_s:
         fn()
+        done += 1
     tic = time.perf_counter()
     for _ in range(passes):
         fn()
@@ -163,18 +171,23 @@ def variants(model: UNIC, removed: tuple[str, ...], compile_: bool
     return out
 
 
-def latency(model: UNIC, passes: int, rounds: int, compile_: bool) -> list[dict]:
+def latency(model: UNIC, passes: int, rounds: int, compile_: bool,
+            only: tuple[str, ...] = ()) -> list[dict]:
+    """Rows of the fastest and median round per condition and variant (``only`` these, if
+    given; the ratio to eager is None when eager is not timed)."""
     rows = []
     for cond in CONDITIONS:
-        fns = variants(model, cond.removed, compile_)
+        fns = {k: f for k, f in variants(model, cond.removed, compile_).items()
+               if not only or k in only}
         times: dict[str, list[float]] = {k: [] for k in fns}
         for _ in range(rounds):
             for name, fn in fns.items():
                 times[name].append(mean_ms(fn, passes))
-        base = min(times["eager"])
+        base = min(times["eager"]) if "eager" in times else None
         for name, ts in times.items():
             rows.append({"condition": cond.name, "variant": name, "mean_ms": min(ts),
-                         "median_round_ms": statistics.median(ts), "ratio": min(ts) / base})
+                         "median_round_ms": statistics.median(ts),
+                         "ratio": min(ts) / base if base else None})
     return rows
 
 
@@ -216,6 +229,9 @@ def main() -> None:
     p.add_argument("--steps", type=int, default=20, help="training steps timed")
     p.add_argument("--checkpoint", help="time this trained model instead of random weights")
     p.add_argument("--compile", action="store_true", help="also time torch.compile")
+    p.add_argument("--onnx-only", action="store_true",
+                   help="time only ONNX Runtime (1 and 2 threads) and the estimator: no torch "
+                        "pass runs between them, as in a program that only runs the model")
     p.add_argument("--sweep", action="store_true", help="also time other model sizes")
     p.add_argument("--json", help="write the figures to this file")
     args = p.parse_args()
@@ -226,7 +242,8 @@ def main() -> None:
              else UNIC(ModelConfig(), SHAPES)).eval()
     print(f"model: {sum(p.numel() for p in model.parameters()):,} parameters, "
           f"{model.cfg}")
-    rows = latency(model, args.passes, args.rounds, args.compile)
+    only = ("onnxruntime", "onnxruntime_2t", "estimator") if args.onnx_only else ()
+    rows = latency(model, args.passes, args.rounds, args.compile, only)
     names = list(dict.fromkeys(r["variant"] for r in rows))
     print(f"\nbatch-1 forward latency, ms (ratio to eager): fastest of {args.rounds} rounds "
           f"of {args.passes} passes [median round]")
@@ -234,13 +251,16 @@ def main() -> None:
     for cond in CONDITIONS:
         cells = {r["variant"]: r for r in rows if r["condition"] == cond.name}
         print(f"{cond.name:<18}" + "".join(
-            f"{cells[n]['mean_ms']:>10.3f} ({cells[n]['ratio']:.2f})" for n in names))
+            f"{cells[n]['mean_ms']:>10.3f} " + (f"({cells[n]['ratio']:.2f})"
+                                                 if cells[n]["ratio"] else "      ")
+            for n in names))
         print(f"{'':<18}" + "".join(f"{'[' + format(cells[n]['median_round_ms'], '.3f') + ']':>18}"
                                     for n in names))
-    speed = {m: train_speed(method_model(TrainConfig(), m), args.batch, args.steps)
-             for m in METHODS}
-    print(f"\ntraining frames/s (batch {args.batch}): "
-          + ", ".join(f"{m} {v:.0f}" for m, v in speed.items()))
+    speed = {} if args.onnx_only else {
+        m: train_speed(method_model(TrainConfig(), m), args.batch, args.steps) for m in METHODS}
+    if speed:
+        print(f"\ntraining frames/s (batch {args.batch}): "
+              + ", ".join(f"{m} {v:.0f}" for m, v in speed.items()))
     sweep = []
     if args.sweep:
         print("\nmodel sizes: eager/ONNX Runtime batch-1 latency (all modalities), training fr/s")

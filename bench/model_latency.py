@@ -174,20 +174,20 @@ def variants(model: UNIC, removed: tuple[str, ...], compile_: bool
 def latency(model: UNIC, passes: int, rounds: int, compile_: bool,
             only: tuple[str, ...] = ()) -> list[dict]:
     """Rows of the fastest and median round per condition and variant (``only`` these, if
-    given; the ratio to eager is None when eager is not timed)."""
+    given; the ratio to eager is None when eager is not timed). Each round times every
+    condition's variants, so a spell of interference falls on all of them alike."""
+    fns = {(cond.name, k): f for cond in CONDITIONS
+           for k, f in variants(model, cond.removed, compile_).items() if not only or k in only}
+    times: dict[tuple[str, str], list[float]] = {key: [] for key in fns}
+    for _ in range(rounds):
+        for key, fn in fns.items():
+            times[key].append(mean_ms(fn, passes))
     rows = []
-    for cond in CONDITIONS:
-        fns = {k: f for k, f in variants(model, cond.removed, compile_).items()
-               if not only or k in only}
-        times: dict[str, list[float]] = {k: [] for k in fns}
-        for _ in range(rounds):
-            for name, fn in fns.items():
-                times[name].append(mean_ms(fn, passes))
-        base = min(times["eager"]) if "eager" in times else None
-        for name, ts in times.items():
-            rows.append({"condition": cond.name, "variant": name, "mean_ms": min(ts),
-                         "median_round_ms": statistics.median(ts),
-                         "ratio": min(ts) / base if base else None})
+    for (cond, name), ts in times.items():
+        base = min(times[cond, "eager"]) if (cond, "eager") in times else None
+        rows.append({"condition": cond, "variant": name, "mean_ms": min(ts),
+                     "median_round_ms": statistics.median(ts),
+                     "ratio": min(ts) / base if base else None})
     return rows
 
 

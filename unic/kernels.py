@@ -1,11 +1,11 @@
 """Compiled CPU kernels of the deployment path (numba).
 
-The point encoder's cells come from 16 sequential farthest-point steps. In an ONNX graph each
-step is about ten operators of 1 to 2 µs overhead each, with the Voronoi assignment after them
-a third of the frame's time; compiled here as one loop they take about 25 µs. The ONNX backend
-of :mod:`unic.infer` runs this kernel before the graph and gives it each point's cell; training
-and the eager reference keep the torch code (:func:`unic.model.group_points`), whose cells this
-kernel reproduces exactly (tested).
+The point encoder's cells come from 16 sequential farthest-point steps and a Voronoi
+assignment. In an ONNX graph each step is about ten small operators in sequence, and the cells
+were a third of the frame's time; compiled here as one loop they take about 25 µs. The ONNX
+backend of :mod:`unic.infer` runs this kernel before the graph and gives it the cells'
+membership; training and the eager reference keep the torch code
+(:func:`unic.model.group_points`), whose cells this kernel reproduces exactly (tested).
 """
 
 from __future__ import annotations

@@ -136,6 +136,13 @@ AUX_TYPES = dict.fromkeys(TF_ROLES, TF_TYPE) | {CAMERA_INFO: "sensor_msgs/msg/Ca
 """The message type of each :class:`Event` role that is not a stream's."""
 
 
+def _check_aux_type(where: str, role: str, msgtype: str) -> None:
+    """Refuse a message of an :data:`AUX_TYPES` role (TF, CameraInfo) that is not of its type;
+    ``where`` names it in the error (a file and topic, or the role)."""
+    if msgtype != AUX_TYPES[role]:
+        raise DataError(f"{where} carries {msgtype!r}, expected {AUX_TYPES[role]!r}")
+
+
 def topic_roles(cfg: IngestConfig) -> dict[str, str]:
     """Topic -> :class:`Event` role of what a live source reads: the mapped streams but those
     read from TF, the TF topics where a role is, and the depth camera's intrinsics (for a
@@ -243,11 +250,10 @@ class FollowSource:
         """The role, type and decoder of a channel mapped to ``role``, checked and decoded as
         ingest's reader does (``pkg/Type`` names normalised, ``[fields]`` roles of any type)."""
         msgtype = normalise_type(schema.name)
-        if role not in AUX_TYPES:
+        if role in AUX_TYPES:
+            _check_aux_type(f"{self.path}: {channel.topic}", role, msgtype)
+        else:
             check_type(self.path, self.cfg, role, channel.topic, msgtype)
-        elif msgtype != AUX_TYPES[role]:
-            raise DataError(f"{self.path}: {channel.topic} carries {msgtype!r}, expected "
-                            f"{AUX_TYPES[role]!r}")
         return role, msgtype, lambda rec: decode_message(self.path, schema, channel, rec).msg
 
 
@@ -438,9 +444,7 @@ class Synchroniser:
         """Add one message (arrived at ``wall``, ``time.perf_counter``); the frames it
         completes, in arrival order."""
         if event.role in AUX_TYPES:  # TF, a depth camera's intrinsics
-            if event.msgtype != AUX_TYPES[event.role]:
-                raise DataError(f"{event.role}: message type {event.msgtype!r}, expected "
-                                f"{AUX_TYPES[event.role]!r}")
+            _check_aux_type(event.role, event.role, event.msgtype)
             if event.role == CAMERA_INFO:  # ingest deprojects with the log's first one
                 topic = self.cfg.depth.camera_info
                 self.aux.setdefault(topic, [LogMessage(topic, event.msgtype, event.log_ns,

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from pathlib import Path
 
 import numpy as np
@@ -28,7 +28,9 @@ from tests.test_ingest_rigs import NETFT_FIELDS, depth_log, gel_log, netft_log, 
 from tests.test_record_cli import unic
 from unic_platform.live import (
     TOPICS,
+    Event,
     FollowSource,
+    Frame,
     LiveConfig,
     McapSink,
     ReplaySource,
@@ -51,6 +53,11 @@ def _decoded(path: Path) -> dict[str, list]:
         for _, channel, _, msg in reader.iter_decoded_messages(log_time_order=True):
             out.setdefault(channel.topic, []).append(msg)
     return out
+
+
+def _synchronised(sync: Synchroniser, events: Iterable[Event]) -> list[Frame]:
+    """Every frame ``sync`` makes of ``events`` pushed in order, the waiting ones at the end."""
+    return [f for e in events for f in sync.push(e, 0.0)] + sync.flush()
 
 
 def _stored(tiny_store: Path, path: Path):
@@ -165,8 +172,7 @@ def test_following_a_file_reads_it_as_a_replay_does(tmp_path):
 
     def frames(events: list) -> list[np.ndarray]:
         sync = Synchroniser(cfg, ("points", "wrench"), 0)
-        out = [f for e in events for f in sync.push(e, 0.0)] + sync.flush()
-        return [f.values["wrench"] for f in out]
+        return [f.values["wrench"] for f in _synchronised(sync, events)]
 
     ours, theirs = frames(followed), frames(replayed)
     assert len(ours) == 5 and all(w is not None for w in ours)
@@ -197,8 +203,7 @@ def test_live_synchronises_with_each_streams_ingest_policy(tiny_recording, tmp_p
     cfg = load_ingest_config(config)
     recording = _recording(tiny_recording)
     sync = Synchroniser(cfg, ("points", "rotation", "wrench"), max_wait_ns=10**12)
-    frames = [f for e in ReplaySource(recording, cfg, 0) for f in sync.push(e, 0.0)]
-    frames += sync.flush()
+    frames = _synchronised(sync, ReplaySource(recording, cfg, 0))
     stored = process_recording(str(recording), "mcap", cfg).frames
     by_stamp = {f.stamp_ns: f for f in frames}
     assert set(stored.time_ns.tolist()) <= set(by_stamp)
@@ -304,7 +309,7 @@ def test_live_tracks_raw_gel_pictures_as_ingest_does(tmp_path, gel_episode, kind
     sides = ("tactile_left", "tactile_right")
     assert all(stored.present[side].all() for side in sides)
     sync = Synchroniser(cfg, ("points", "tactile"), max_wait_ns=10**12)
-    frames = [f for e in ReplaySource(log, cfg, 0) for f in sync.push(e, 0.0)] + sync.flush()
+    frames = _synchronised(sync, ReplaySource(log, cfg, 0))
     assert [f.stamp_ns for f in frames] == stored.time_ns.tolist()
     for i, frame in enumerate(frames):  # the same tracking, the first picture the reference
         assert np.abs(frame.values["tactile"]).max() > 0.05  # loaded: not the reference's 0
@@ -326,7 +331,7 @@ def test_live_deprojects_depth_images_as_ingest_does(tmp_path):
     stored = process_recording(str(log), "mcap", cfg).frames
     source = ReplaySource(log, cfg, 0)
     sync = Synchroniser(cfg, ("points", "wrench"), max_wait_ns=10**12)
-    frames = [f for e in source for f in sync.push(e, 0.0)] + sync.flush()
+    frames = _synchronised(sync, source)
     # the first image comes before the first CameraInfo: online it cannot be deprojected yet
     assert sync.unready == 1
     assert [f.stamp_ns for f in frames] == stored.time_ns[1:].tolist()

@@ -118,11 +118,11 @@ def _failing(monkeypatch: pytest.MonkeyPatch, fails: int) -> list[dict]:
     """Make the next ``fails`` world draws fail; returns the generator state of every draw."""
     states: list[dict] = []
 
-    def build(*args):
+    def build(*args, **kwargs):
         states.append(args[-1].bit_generator.state)
         if len(states) <= fails:
             raise BuildError("no feasible grasp found for block")
-        return REAL_BUILD(*args)
+        return REAL_BUILD(*args, **kwargs)
 
     monkeypatch.setattr(rig, "build_scenario", build)
     return states

@@ -368,6 +368,26 @@ def test_tripod_stations_hold_one_placement_for_a_run_of_episodes():
     assert all(s.station_seed is None for s in plan_episodes(load_rig_config("tiny"), 3))
 
 
+def test_a_run_of_episodes_shares_one_grasp_of_one_object():
+    cfg = merge(load_rig_config("tiny"), {"dataset": {"seen_episodes": 12,
+                                                      "episodes_per_grasp": 4}})
+    seen = [s for s in plan_episodes(cfg, seed=3) if s.object_set == "seen"]
+    runs = [seen[i:i + 4] for i in range(0, 12, 4)]
+    assert all(len({(s.object, s.grasp_seed) for s in run}) == 1 for run in runs)
+    assert len({run[0].grasp_seed for run in runs}) == 3
+    assert len({run[0].object for run in runs}) == 3  # the runs take the objects round-robin
+    grasps = [_build(s, cfg, s.frames / cfg.timing.rate_hz)[0].grasp for s in seen[:5]]
+    for other in grasps[1:4]:  # the same in-hand pose and grip for the run ...
+        np.testing.assert_array_equal(other.rot, grasps[0].rot)
+        np.testing.assert_array_equal(other.pos, grasps[0].pos)
+        assert other.grip == grasps[0].grip
+    assert not np.array_equal(grasps[4].pos, grasps[0].pos)  # ... a new grasp for the next
+    scens = [_build(s, cfg, s.frames / cfg.timing.rate_hz)[0] for s in runs[0]]
+    contacts = [sc.annotation.mean(0) for sc in scens if len(sc.annotation)]
+    assert len(contacts) >= 2 and np.linalg.norm(contacts[0] - contacts[1]) > 1e-3
+    assert all(s.grasp_seed is None for s in plan_episodes(load_rig_config("tiny"), 3))
+
+
 def test_a_placement_looks_near_the_contact_or_at_the_workspace_centre():
     base = load_rig_config("tiny")
     spec = next(s for s in plan_episodes(base, seed=3) if s.scenario == "table")

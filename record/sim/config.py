@@ -45,13 +45,19 @@ class MixConfig:
 
 @dataclass(frozen=True)
 class DatasetConfig:
-    """How many episodes of which length; episodes per object set."""
+    """How many episodes of which length; episodes per object set.
+
+    ``episodes_per_grasp`` = k makes runs of k consecutive episodes of one object share its
+    grasp (in-hand pose and grip force): a lab that grasps an object once and records k
+    contacts with it before it grasps again. 1 (the default): every episode grasps anew.
+    """
 
     seen_episodes: int = 1500
     unseen_episodes: int = 150
     frames: tuple[int, int] = (10, 24)  # contact episodes, as Table I's ~16 frames
     no_contact_frames: tuple[int, int] = (50, 100)  # Table I: ~73 frames, 31 % of all frames
     moving_camera_share: float = 0.2
+    episodes_per_grasp: int = 1
     mix: MixConfig = field(default_factory=MixConfig)
 
     def __post_init__(self) -> None:
@@ -61,6 +67,8 @@ class DatasetConfig:
         _range("no_contact_frames", *self.no_contact_frames, minimum=2)
         if not 0.0 <= self.moving_camera_share <= 1.0:
             raise ValueError("moving_camera_share must lie in [0, 1]")
+        if self.episodes_per_grasp < 1:
+            raise ValueError(f"episodes_per_grasp must be >= 1, got {self.episodes_per_grasp}")
 
 
 @dataclass(frozen=True)

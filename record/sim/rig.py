@@ -63,7 +63,9 @@ before the grasp, as on a real rig, and the tracker takes it as its reference.""
 @dataclass(frozen=True)
 class EpisodeSpec:
     """What to simulate for one episode; ``seed`` alone reproduces it (with ``station_seed``,
-    the seed of the tripod station it is recorded from, when the rig has stations)."""
+    the seed of the tripod station it is recorded from, when the rig has stations, and
+    ``grasp_seed``, the seed of the grasp it shares with its run of episodes, when the rig
+    records several episodes per grasp)."""
 
     episode_id: str
     index: int
@@ -74,6 +76,7 @@ class EpisodeSpec:
     moving_camera: bool
     seed: int
     station_seed: int | None = None
+    grasp_seed: int | None = None
 
 
 @dataclass(frozen=True)
@@ -121,18 +124,25 @@ def plan_episodes(cfg: RigConfig, seed: int) -> list[EpisodeSpec]:
         scenarios = np.repeat(SCENARIOS, _allocate(count, shares))
         rng.shuffle(scenarios)
         order = rng.permutation(count)  # objects round-robin, in a shuffled episode order
-        stations = cfg.camera.stations
+        per_grasp, stations = ds.episodes_per_grasp, cfg.camera.stations
+        # A run of per_grasp episodes holds one object: the runs take the objects round-robin
+        # in a shuffled order (the ranks of the first runs' entries of the permutation, which
+        # is the permutation itself when every episode grasps anew).
+        runs = order[:-(-count // per_grasp)].argsort().argsort()
         for i in range(count):
             shortest, longest = (ds.no_contact_frames if scenarios[i] in NO_CONTACT
                                  else ds.frames)
             specs.append(EpisodeSpec(
                 episode_id=f"{object_set}-{i:05d}", index=i, object_set=object_set,
-                object=objects[order[i] % len(objects)], scenario=str(scenarios[i]),
+                object=objects[runs[i // per_grasp] % len(objects)], scenario=str(scenarios[i]),
                 frames=int(rng.integers(shortest, longest + 1)),
                 moving_camera=bool(rng.random() < ds.moving_camera_share),
                 seed=int(np.random.SeedSequence([seed, set_index, i]).generate_state(1)[0]),
                 station_seed=int(np.random.SeedSequence(
                     [seed, 7, i * stations // count]).generate_state(1)[0]) if stations else None,
+                grasp_seed=int(np.random.SeedSequence(
+                    [seed, set_index, 11, i // per_grasp]).generate_state(1)[0])
+                if per_grasp > 1 else None,
             ))
     return specs
 
@@ -356,7 +366,7 @@ def _build(spec: EpisodeSpec, cfg: RigConfig,
             spec.seed if attempt == 0 else np.random.SeedSequence([spec.seed, attempt]))
         try:
             return build_scenario(spec.scenario, spec.object, spec.object_set, cfg.physics,
-                                  duration, rng), rng
+                                  duration, rng, grasp_seed=spec.grasp_seed), rng
         except BuildError as exc:
             last = exc
     raise DataError(f"episode {spec.episode_id} (seed {spec.seed}): no valid world in "

@@ -313,17 +313,20 @@ class _RejectedError(Exception):
 
 
 def build_scenario(scenario: str, object_name: str, object_set: str, physics: PhysicsConfig,
-                   duration: float, rng: np.random.Generator, tries: int = 400) -> Scenario:
+                   duration: float, rng: np.random.Generator, tries: int = 400,
+                   grasp_seed: int | None = None) -> Scenario:
     """Draw one episode's world for ``scenario`` with the grasped object ``object_name``.
 
     ``duration`` (s) is the span over which the motion must stay collision-free and keep the
-    same contact feature. Raises :class:`BuildError` when ``tries`` draws give no valid world.
+    same contact feature. ``grasp_seed`` fixes the grasp (the one a run of episodes shares):
+    every draw then keeps it and draws the rest anew; ``None`` draws it from ``rng``. Raises
+    :class:`BuildError` when ``tries`` draws give no valid world.
     """
     # Checked often enough for the fastest profile (a few samples per oscillation).
     times = np.linspace(0.0, duration, max(int(duration * 4 * physics.max_rate_hz), 8) + 1)
     for _ in range(tries):
         try:
-            return _draw(scenario, object_name, object_set, physics, times, rng)
+            return _draw(scenario, object_name, object_set, physics, times, rng, grasp_seed)
         except _RejectedError:
             continue
     raise BuildError(f"could not build a {scenario!r} episode with {object_name!r}")
@@ -334,9 +337,10 @@ def _env_names(object_set: str, role: str) -> list[str]:
 
 
 def _draw(scenario: str, object_name: str, object_set: str, physics: PhysicsConfig,
-          times: np.ndarray, rng: np.random.Generator) -> Scenario:
+          times: np.ndarray, rng: np.random.Generator, grasp_seed: int | None) -> Scenario:
     obj = grasped_object(object_name)
-    grasp = sample_grasp(obj, rng, physics.grip_force, physics.tactile)
+    grasp_rng = rng if grasp_seed is None else np.random.default_rng(grasp_seed)
+    grasp = sample_grasp(obj, grasp_rng, physics.grip_force, physics.tactile)
     fixed = _env_names(object_set, "fixed")
     chain_region = np.zeros((0, 3))
     if scenario == "free":

@@ -55,8 +55,9 @@ class TrainConfig:
     ``val_last_k`` validations. ``loss`` is the affordance map's (``unic.heads.SamplingHead``):
     ``mse`` (the paper's regression of the labels), ``weighted_mse`` (points whose label is
     positive weigh ``positive_weight``, the others 1), ``bce`` (binary cross-entropy of the
-    labels' sign on the logit ``logit_scale`` x map, positives and negatives balanced per
-    batch) or ``focal`` (the same with the focal term (1 - p_t)^``focal_gamma``).
+    logit ``logit_scale`` x map against the labels mapped to [0, 1], the true patch's points
+    weighing ``positive_weight``) or ``focal`` (the same with the focal term
+    (1 - p_t)^``focal_gamma``).
     ``train_eval_frames`` training frames (a fixed sample) are scored beside the validation
     split at every validation, for the learning curves. ``device`` is ``auto`` (CUDA when
     present, else CPU), ``cpu``, ``cuda`` or ``cuda:N``; ``threads`` = 0 keeps torch's default

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from configs import preset_names
 from ingest.config import IngestConfig
 from record.sim import load_rig_config
 from record.sim.gel import marker_grid
@@ -386,6 +387,14 @@ def test_a_run_of_episodes_shares_one_grasp_of_one_object():
     contacts = [sc.annotation.mean(0) for sc in scens if len(sc.annotation)]
     assert len(contacts) >= 2 and np.linalg.norm(contacts[0] - contacts[1]) > 1e-3
     assert all(s.grasp_seed is None for s in plan_episodes(load_rig_config("tiny"), 3))
+
+
+def test_every_shipped_rig_preset_loads():
+    # A preset's misspelled key is a ConfigError only when someone records with it.
+    names = preset_names("record")
+    assert {"tiny", "demo", "bench", "paper", "bench-grasps"} <= set(names)
+    configs = {name: load_rig_config(name) for name in names}
+    assert configs["bench-grasps"].dataset.episodes_per_grasp == 10
 
 
 def test_a_placement_looks_near_the_contact_or_at_the_workspace_centre():

@@ -324,9 +324,13 @@ def build_scenario(scenario: str, object_name: str, object_set: str, physics: Ph
     """
     # Checked often enough for the fastest profile (a few samples per oscillation).
     times = np.linspace(0.0, duration, max(int(duration * 4 * physics.max_rate_hz), 8) + 1)
+    # A kept grasp is the same for every draw: sampled (ray cast) once, not once per draw.
+    grasp = None if grasp_seed is None else sample_grasp(
+        grasped_object(object_name), np.random.default_rng(grasp_seed), physics.grip_force,
+        physics.tactile)
     for _ in range(tries):
         try:
-            return _draw(scenario, object_name, object_set, physics, times, rng, grasp_seed)
+            return _draw(scenario, object_name, object_set, physics, times, rng, grasp)
         except _RejectedError:
             continue
     raise BuildError(f"could not build a {scenario!r} episode with {object_name!r}")
@@ -337,10 +341,10 @@ def _env_names(object_set: str, role: str) -> list[str]:
 
 
 def _draw(scenario: str, object_name: str, object_set: str, physics: PhysicsConfig,
-          times: np.ndarray, rng: np.random.Generator, grasp_seed: int | None) -> Scenario:
+          times: np.ndarray, rng: np.random.Generator, grasp: Grasp | None) -> Scenario:
     obj = grasped_object(object_name)
-    grasp_rng = rng if grasp_seed is None else np.random.default_rng(grasp_seed)
-    grasp = sample_grasp(obj, grasp_rng, physics.grip_force, physics.tactile)
+    if grasp is None:
+        grasp = sample_grasp(obj, rng, physics.grip_force, physics.tactile)
     fixed = _env_names(object_set, "fixed")
     chain_region = np.zeros((0, 3))
     if scenario == "free":

@@ -377,14 +377,14 @@ def test_a_run_of_episodes_shares_one_grasp_of_one_object():
     assert all(len({(s.object, s.grasp_seed) for s in run}) == 1 for run in runs)
     assert len({run[0].grasp_seed for run in runs}) == 3
     assert len({run[0].object for run in runs}) == 3  # the runs take the objects round-robin
-    grasps = [_build(s, cfg, s.frames / cfg.timing.rate_hz)[0].grasp for s in seen[:5]]
+    scens = [_build(s, cfg, s.frames / cfg.timing.rate_hz)[0] for s in seen[:5]]
+    grasps = [sc.grasp for sc in scens]
     for other in grasps[1:4]:  # the same in-hand pose and grip for the run ...
         np.testing.assert_array_equal(other.rot, grasps[0].rot)
         np.testing.assert_array_equal(other.pos, grasps[0].pos)
         assert other.grip == grasps[0].grip
     assert not np.array_equal(grasps[4].pos, grasps[0].pos)  # ... a new grasp for the next
-    scens = [_build(s, cfg, s.frames / cfg.timing.rate_hz)[0] for s in runs[0]]
-    contacts = [sc.annotation.mean(0) for sc in scens if len(sc.annotation)]
+    contacts = [sc.annotation.mean(0) for sc in scens[:4] if len(sc.annotation)]
     assert len(contacts) >= 2 and np.linalg.norm(contacts[0] - contacts[1]) > 1e-3
     assert all(s.grasp_seed is None for s in plan_episodes(load_rig_config("tiny"), 3))
 

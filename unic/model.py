@@ -73,7 +73,7 @@ class ModelConfig:
     point_pool: Literal["mean", "max"] = "mean"
     state_hidden: int = 64
     tactile_patch: int = 3
-    tactile_width: int = 32
+    tactile_width: int = 8
     tactile_layers: int = 1
     head_hidden: tuple[int, ...] = (64, 64)
     regression_points: int = 64

@@ -19,7 +19,7 @@ from store import open_store
 from store.errors import CheckpointError, ConfigError
 from store.schema import SUBSETS
 from unic.checkpoint import CHECKPOINT, read_checkpoint
-from unic.config import METHODS, load_train_config, parse_overrides, resolve
+from unic.config import METHODS, load_train_config, parse_overrides, resolve, shadowed
 from unic.device import resolve_device
 from unic.infer import ContactEstimator
 from unic.train import EpochEvent, run_dir, train_runs
@@ -135,6 +135,20 @@ def test_debug_shrinks_a_run(tiny_store, tmp_path):
     train_runs(tiny_store, ["visual"], [0], tmp_path, cfg)
     loss = pl.read_parquet(run_dir(tmp_path, "visual", 0) / "loss.parquet")
     assert loss["step"].to_list() == [3, 6]
+
+
+def test_a_method_keeps_the_keys_that_define_it_and_says_so(tiny_store, tmp_path, caplog):
+    cfg = load_train_config("tiny", overrides={
+        "debug": True, "model": {"modalities": ["points", "rotation", "wrench"],
+                                 "mask_ratio": 0.0}})
+    assert shadowed(cfg, "visual") == ["model.modalities"]
+    assert shadowed(cfg, "unic_nomask") == []  # it sets mask_ratio to the same 0
+    assert shadowed(cfg, "unic") == [] and shadowed(TINY, "visual") == []
+    with caplog.at_level("WARNING", logger="unic.train"):
+        train_runs(tiny_store, ["visual"], [0], tmp_path, cfg)
+    assert "method visual sets model.modalities itself" in caplog.text
+    config = json.loads((run_dir(tmp_path, "visual", 0) / "config.json").read_text())
+    assert config["config"]["model"]["modalities"] == ["points", "rotation"]
 
 
 def test_torchrun_two_processes(tiny_store, tmp_path):

@@ -14,14 +14,14 @@ from pathlib import Path
 from typing import Any, Literal
 
 from configs import load_layered
-from store.config import merge
+from store.config import merge, to_dict
 from store.errors import ConfigError
 from unic.data import AugmentConfig
 from unic.labels import LabelConfig
 from unic.model import ModelConfig
 
 __all__ = ["DEBUG", "EXTRA_METHODS", "METHODS", "TrainConfig", "load_train_config",
-           "method_model", "parse_overrides", "resolve"]
+           "method_model", "parse_overrides", "resolve", "shadowed"]
 
 _NO_MASKED_FUSION = {"mask_ratio": 0.0, "modality_dropout": 0.0, "missing": "zeros"}
 
@@ -125,6 +125,29 @@ def resolve(cfg: TrainConfig, method: str) -> TrainConfig:
         raise ConfigError(f"unknown method {method!r} (methods: {', '.join(known)})")
     resolved = merge(cfg, known[method], f"method {method}")
     return merge(resolved, DEBUG, "debug") if cfg.debug else resolved
+
+
+def shadowed(cfg: TrainConfig, method: str) -> list[str]:
+    """The keys that ``cfg`` sets away from the code default and ``method`` sets back to
+    something else (``model.modalities`` for ``visual``): the method defines itself, so its
+    value wins, and the caller says so rather than train a run the user did not ask for."""
+    default, protocol = to_dict(TrainConfig()), to_dict(cfg)
+    method_cfg = to_dict(resolve(cfg, method))
+    return [".".join(key) for key in _leaves({**METHODS, **EXTRA_METHODS}[method])
+            if _at(protocol, key) != _at(default, key)
+            and _at(protocol, key) != _at(method_cfg, key)]
+
+
+def _leaves(tree: dict[str, Any], prefix: tuple[str, ...] = ()) -> list[tuple[str, ...]]:
+    return [leaf for key, value in tree.items()
+            for leaf in (_leaves(value, (*prefix, key)) if isinstance(value, dict)
+                         else [(*prefix, key)])]
+
+
+def _at(tree: dict[str, Any], key: tuple[str, ...]) -> Any:
+    for part in key:
+        tree = tree[part]
+    return tree
 
 
 def method_model(cfg: TrainConfig, method: str) -> ModelConfig:

@@ -50,7 +50,7 @@ from store.errors import CheckpointError, ConfigError
 from store.preprocess import Preprocess
 from store.provenance import provenance
 from unic.checkpoint import CHECKPOINT, config_diff, load_state, read_checkpoint, write_checkpoint
-from unic.config import TrainConfig, method_model, resolve
+from unic.config import TrainConfig, resolve, shadowed
 from unic.data import Batch, FrameSet, augment, load_frames
 from unic.device import resolve_device
 from unic.model import UNIC
@@ -396,8 +396,10 @@ def train_runs(store: str | Path | Any, methods: Sequence[str], seeds: Sequence[
     epoch's checkpoint. Under torchrun every process calls this; only rank 0 returns
     results.
     """
-    for method in methods:
-        method_model(config, method)  # an unknown method fails before any data is loaded
+    for method in methods:  # an unknown method fails before any data is loaded
+        for key in shadowed(config, method):
+            log.warning("method %s sets %s itself; the protocol's value does not apply to it",
+                        method, key)
     device = resolve_device(config.device)
     world = _Dist.from_env(device)
     if config.threads:

@@ -129,8 +129,8 @@ def resolve(cfg: TrainConfig, method: str) -> TrainConfig:
 
 def shadowed(cfg: TrainConfig, method: str) -> list[str]:
     """The keys that ``cfg`` sets away from the code default and ``method`` sets back to
-    something else (``model.modalities`` for ``visual``): the method defines itself, so its
-    value wins, and the caller says so rather than train a run the user did not ask for."""
+    something else (``model.modalities`` for ``visual``). The method defines itself, so its
+    value wins; training warns for each such key, so that no run silently ignores a setting."""
     default, protocol = to_dict(TrainConfig()), to_dict(cfg)
     method_cfg = to_dict(resolve(cfg, method))
     return [".".join(key) for key in _leaves({**METHODS, **EXTRA_METHODS}[method])

@@ -103,6 +103,10 @@ def test_resume_gives_the_uninterrupted_result(tiny_store, tmp_path):
         train_runs(tiny_store, ["unic"], [1], tmp_path / "b", cfg)
     train_runs(tiny_store, ["unic"], [1], tmp_path / "b", cfg, resume=True)
     a, b = run_dir(tmp_path / "a", "unic", 1), run_dir(tmp_path / "b", "unic", 1)
+    config = json.loads((b / "config.json").read_text())
+    assert [p["git_commit"] for p in config["provenance_earlier"]] == \
+        [config["provenance"]["git_commit"]]  # the stopped process's record is kept
+    assert "provenance_earlier" not in json.loads((a / "config.json").read_text())
     wa, wb = load_file(str(a / CHECKPOINT)), load_file(str(b / CHECKPOINT))
     assert wa.keys() == wb.keys()
     assert all(torch.equal(wa[k], wb[k]) for k in wa), "weights differ after resume"
@@ -124,7 +128,9 @@ def test_finished_run_resumes_to_its_result(runs, tiny_store):
     out, results = runs
     elsewhere = load_train_config("tiny", overrides={"device": "cpu", "threads": 1,
                                                      "val_batch_size": 7})
+    record = (run_dir(out, "visual", 0) / "config.json").read_bytes()
     again = train_runs(tiny_store, ["visual"], [0], out, elsewhere, resume=True)
+    assert (run_dir(out, "visual", 0) / "config.json").read_bytes() == record
     assert again[0].losses == results["visual"].losses
     assert again[0].summary.equals(results["visual"].summary)
 

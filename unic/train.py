@@ -5,6 +5,7 @@ labels computed once), then trains every (method, seed) into its own run folder:
 
     OUT/<method>/seed<k>/
       config.json              resolved config, method, seed, store path and version, provenance
+                               (of every process that trained it, when resumed)
       checkpoint.safetensors   model + optimiser state, JSON header (config, epoch, step)
       log.parquet              validation metrics: epoch, step, objects, subset, condition,
                                metric, value, n_frames, split (val: the validation split, every
@@ -291,14 +292,16 @@ def _train_one(store_path: Path, store: Any, data: FrameSet, evals: _EvalSets, m
         start, before = _restore(folder / CHECKPOINT, resolved, model, optimizer, device)
         meta["store"] = _resumed_store(folder, before.get("store"), meta["store"],
                                        allow_new_data)
-    if world.main:
+    if world.main and start >= cfg.epochs:  # finished: keep the record of what trained it
+        log.info("%s seed %d: finished (%d epochs) in %s", method, seed, cfg.epochs, folder)
+    elif world.main:
         log.info("%s seed %d: epochs %d-%d, %d steps each, into %s", method, seed, start + 1,
                  cfg.epochs, _steps(cfg, len(data)), folder)
         folder.mkdir(parents=True, exist_ok=True)
         _truncate(folder / "log.parquet", start)
         _truncate(folder / "loss.parquet", start)
         write_text_atomic(folder / "config.json", json.dumps(
-            {**meta, "provenance": provenance()}, indent=1) + "\n")
+            {**meta, **_provenance(folder, resumed=start > 0)}, indent=1) + "\n")
     bar(start * _steps(cfg, len(data)), f"{method} seed {seed}")
     _fit(model, data, evals, cfg, method, seed, folder, meta, start, optimizer, world, device,
          bar, on_epoch)
@@ -307,6 +310,22 @@ def _train_one(store_path: Path, store: Any, data: FrameSet, evals: _EvalSets, m
     if world.main:
         write_parquet_atomic(folder / "summary.parquet", summary)
     return RunResult(method, seed, folder, losses, summary)
+
+
+def _provenance(folder: Path, resumed: bool) -> dict[str, Any]:
+    """This process's ``provenance``; a resumed run also keeps, in ``provenance_earlier``
+    (oldest first), those of the processes that trained its earlier epochs."""
+    now: dict[str, Any] = {"provenance": provenance()}
+    if not resumed:
+        return now
+    try:
+        before = json.loads((folder / "config.json").read_text())
+    except (OSError, ValueError) as exc:
+        log.warning("%s: earlier provenance unreadable (%s); only this process's is kept",
+                    folder / "config.json", exc)
+        return now
+    earlier = [*before.get("provenance_earlier", []), before.get("provenance")]
+    return {**now, "provenance_earlier": [p for p in earlier if p]}
 
 
 def _steps(cfg: TrainConfig, frames: int) -> int:

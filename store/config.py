@@ -19,7 +19,7 @@ from typing import Any, TypeVar
 
 from store.errors import ConfigError
 
-__all__ = ["deep_update", "from_mapping", "load_toml", "merge", "to_dict"]
+__all__ = ["config_diff", "deep_update", "from_mapping", "load_toml", "merge", "to_dict"]
 
 T = TypeVar("T")
 
@@ -62,6 +62,20 @@ def _plain(value: Any) -> Any:
     if isinstance(value, dict):
         return {k: _plain(v) for k, v in value.items()}
     return value
+
+
+def config_diff(expected: Mapping[str, Any], found: Mapping[str, Any],
+                prefix: str = "") -> list[str]:
+    """Dotted keys whose values differ between two nested config mappings."""
+    keys = sorted(set(expected) | set(found))
+    out: list[str] = []
+    for key in keys:
+        a, b = expected.get(key), found.get(key)
+        if isinstance(a, Mapping) and isinstance(b, Mapping):
+            out += config_diff(a, b, f"{prefix}{key}.")
+        elif a != b:
+            out.append(f"{prefix}{key}")
+    return out
 
 
 def deep_update(base: Mapping[str, Any], overrides: Mapping[str, Any]) -> dict[str, Any]:

@@ -27,7 +27,7 @@ from safetensors.torch import save_file
 from torch import nn
 
 from store.atomic import atomic_file
-from store.config import deep_update, from_mapping, to_dict
+from store.config import config_diff, deep_update, from_mapping, to_dict
 from store.errors import CheckpointError, ConfigError, DataError
 from store.meta import json_depth, read_meta
 from store.preprocess import Preprocess
@@ -36,7 +36,7 @@ from unic.model import UNIC, ModelConfig
 
 __all__ = ["CHECKPOINT", "FORMAT", "LEGACY", "MAX_DEPTH", "MAX_HEADER_BYTES",
            "MAX_SHAPE_ELEMENTS", "MODEL_LIMITS", "Checkpoint", "build_model", "check_sizes",
-           "config_diff", "load_state", "read_checkpoint", "write_checkpoint"]
+           "load_state", "read_checkpoint", "write_checkpoint"]
 
 FORMAT = "unic.checkpoint/1"
 CHECKPOINT = "checkpoint.safetensors"
@@ -171,20 +171,6 @@ def _header(path: Path, text: str | None) -> Any:
         return json.loads(text)
     except (json.JSONDecodeError, RecursionError):
         return None
-
-
-def config_diff(expected: Mapping[str, Any], found: Mapping[str, Any],
-                prefix: str = "") -> list[str]:
-    """Dotted keys whose values differ between two nested config mappings."""
-    keys = sorted(set(expected) | set(found))
-    out: list[str] = []
-    for key in keys:
-        a, b = expected.get(key), found.get(key)
-        if isinstance(a, Mapping) and isinstance(b, Mapping):
-            out += config_diff(a, b, f"{prefix}{key}.")
-        elif a != b:
-            out.append(f"{prefix}{key}")
-    return out
 
 
 def build_model(ckpt: Checkpoint, expected: ModelConfig | None = None) -> UNIC:

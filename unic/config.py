@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 from configs import load_layered
-from store.config import merge, to_dict
+from store.config import config_diff, merge, to_dict
 from store.errors import ConfigError
 from unic.data import AugmentConfig
 from unic.labels import LabelConfig
@@ -120,34 +120,25 @@ def load_train_config(preset: str | None = None, path: str | Path | None = None,
 
 def resolve(cfg: TrainConfig, method: str) -> TrainConfig:
     """The protocol as one method trains under it: method overrides and ``debug`` applied."""
+    resolved = _with_method(cfg, method)
+    return merge(resolved, DEBUG, "debug") if cfg.debug else resolved
+
+
+def _with_method(cfg: TrainConfig, method: str) -> TrainConfig:
     known = METHODS | EXTRA_METHODS
     if method not in known:
         raise ConfigError(f"unknown method {method!r} (methods: {', '.join(known)})")
-    resolved = merge(cfg, known[method], f"method {method}")
-    return merge(resolved, DEBUG, "debug") if cfg.debug else resolved
+    return merge(cfg, known[method], f"method {method}")
 
 
 def shadowed(cfg: TrainConfig, method: str) -> list[str]:
     """The keys that ``cfg`` sets away from the code default and ``method`` sets back to
     something else (``model.modalities`` for ``visual``). The method defines itself, so its
     value wins; training warns for each such key, so that no run silently ignores a setting."""
-    default, protocol = to_dict(TrainConfig()), to_dict(cfg)
-    method_cfg = to_dict(resolve(cfg, method))
-    return [".".join(key) for key in _leaves({**METHODS, **EXTRA_METHODS}[method])
-            if _at(protocol, key) != _at(default, key)
-            and _at(protocol, key) != _at(method_cfg, key)]
-
-
-def _leaves(tree: dict[str, Any], prefix: tuple[str, ...] = ()) -> list[tuple[str, ...]]:
-    return [leaf for key, value in tree.items()
-            for leaf in (_leaves(value, (*prefix, key)) if isinstance(value, dict)
-                         else [(*prefix, key)])]
-
-
-def _at(tree: dict[str, Any], key: tuple[str, ...]) -> Any:
-    for part in key:
-        tree = tree[part]
-    return tree
+    protocol = to_dict(cfg)
+    set_by_protocol = set(config_diff(to_dict(TrainConfig()), protocol))
+    return [key for key in config_diff(protocol, to_dict(_with_method(cfg, method)))
+            if key in set_by_protocol]
 
 
 def method_model(cfg: TrainConfig, method: str) -> ModelConfig:

@@ -46,11 +46,11 @@ import torch.distributed as dist
 from torch import Tensor
 
 from store.atomic import write_parquet_atomic, write_text_atomic
-from store.config import to_dict
+from store.config import config_diff, to_dict
 from store.errors import CheckpointError, ConfigError
 from store.preprocess import Preprocess
 from store.provenance import provenance
-from unic.checkpoint import CHECKPOINT, config_diff, load_state, read_checkpoint, write_checkpoint
+from unic.checkpoint import CHECKPOINT, load_state, read_checkpoint, write_checkpoint
 from unic.config import TrainConfig, resolve, shadowed
 from unic.data import Batch, FrameSet, augment, load_frames
 from unic.device import resolve_device

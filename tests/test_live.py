@@ -70,7 +70,7 @@ def test_live_replays_a_recording_as_its_stored_frames(run, est, tiny_recording,
     recording = _recording(tiny_recording)
     out = tmp_path / "predictions.mcap"
     done = unic("live", str(run), str(recording), "--speed", "0", "--out", str(out),
-                timeout=300)
+                "--threads", "2", timeout=300)  # the same numbers as one thread's `est`
     assert done.returncode == 0, done.stderr[-3000:]
     stored = _stored(tiny_store, recording)
     assert f"{len(stored)} frames, {len(stored)} served, 0 dropped" in done.stdout

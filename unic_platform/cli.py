@@ -536,6 +536,9 @@ def live(
     backend: Annotated[str | None, typer.Option(
         help="Inference backend: onnx, trace or eager (default: onnx on the CPU).")] = None,
     device: Annotated[str, typer.Option(help="cpu, cuda or cuda:N.")] = "cpu",
+    threads: Annotated[int, typer.Option(
+        help="CPU threads per frame (onnx backend); 2 is fastest on 2 cores when nothing "
+             "else runs beside it.")] = 1,
 ) -> None:
     """Run a trained model on a stream (a replayed or growing log, or ROS 2) and publish its
     predictions (an MCAP file, a live Rerun view); prints p50/p99 latency per stage."""
@@ -569,7 +572,7 @@ def live(
     source = source_for(recording, cfg, settings, follow, ros)
     # run_live warms up every set of missing modalities, this one included
     estimator = ContactEstimator.load(run, resolve_device(device), backend,  # type: ignore[arg-type]
-                                      warm_up=False)
+                                      warm_up=False, threads=threads)
     sinks: list = []
     server = None
     if web:

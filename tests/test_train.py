@@ -223,6 +223,41 @@ def test_augmentation_moves_each_cloud_rigidly_with_its_targets():
     assert shift.abs().max() <= 0.05 + 1e-9  # centroid moves by the translation only
 
 
+def test_gel_augmentation_shifts_scales_and_noises_each_finger_alone():
+    from unic.data import AugmentConfig, Batch, augment
+    from unic.heads import SamplingHead
+    from unic.model import ModelConfig
+
+    field = torch.zeros(8, 2, 7, 9, 2, dtype=torch.float64)
+    field[:, :, 3, 4] = torch.tensor([0.6, -0.3], dtype=torch.float64)  # one pressed marker
+    points = torch.rand(8, 50, 3, dtype=torch.float64)
+    head = SamplingHead(ModelConfig())
+
+    def run(**gels: float) -> torch.Tensor:
+        batch = Batch({"points": points.clone(), "tactile": field.clone()}, {},
+                      torch.zeros(8, 50), {})
+        augment(batch, head, AugmentConfig(rotation_deg=0, translation=0, **gels),
+                torch.Generator().manual_seed(1))
+        assert torch.equal(batch.inputs["points"], points)  # the cloud stays where it was
+        return batch.inputs["tactile"]
+
+    shifted = run(tactile_shift=0.5)
+    moved = (shifted[..., 0] != 0).flatten(2).sum(-1)  # markers the displacement spreads to
+    assert (moved > 1).all()  # a sub-pitch shift spreads it over the neighbours
+    torch.testing.assert_close(shifted.sum((2, 3)), field.sum((2, 3)))  # and keeps its sum
+    assert shifted[:, 0].ne(shifted[:, 1]).any()  # each finger its own shift
+
+    scale = run(tactile_gain=0.2)[:, :, 3, 4, 0] / 0.6  # (B, fingers)
+    torch.testing.assert_close(run(tactile_gain=0.2), field * scale[:, :, None, None, None])
+    assert 0.02 < scale.std() < 0.5 and scale[:, 0].ne(scale[:, 1]).all()
+
+    noise = run(tactile_noise=0.05) - field
+    assert 0.04 < noise.std() < 0.06
+    torch.testing.assert_close(run(tactile_noise=0.05), noise + field)  # seeded: repeatable
+    with pytest.raises(ValueError, match="tactile_gain"):
+        AugmentConfig(tactile_noise=-0.1)
+
+
 def test_resume_refuses_a_changed_store_version_unless_allowed(tiny_store, tmp_path,
                                                               synthetic_episode):
     store = tmp_path / "store"

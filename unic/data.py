@@ -124,26 +124,60 @@ def load_frames(store: Any, split: str | None, labels: LabelConfig,
 
 @dataclass(frozen=True)
 class AugmentConfig:
-    """A random rigid motion of each training cloud (and its targets) about its centroid: a
-    rotation of up to ``rotation_deg`` about a random axis and a shift of up to
-    ``translation`` metres per axis. It stands for another camera placement: the labels are
-    distances, which it keeps, and no other modality is in the camera frame. 0 and 0: off."""
+    """Training augmentation, drawn per frame.
+
+    The cloud: a random rigid motion about its centroid, a rotation of up to ``rotation_deg``
+    about a random axis and a shift of up to ``translation`` metres per axis. It stands for
+    another camera placement: the labels are distances, which it keeps, and no other modality
+    is in the camera frame.
+
+    The gels, each finger drawn on its own: they stand for another sensor of the same model,
+    so that the map cannot key on one gel's exact field (docs/model.md). ``tactile_gain`` is
+    the relative std of a scale of the whole marker field (gel-to-gel stiffness: the shear
+    modulus of a cast silicone varies by about a fifth between pours); ``tactile_shift`` the
+    largest shift of the marker grid against the gel, in marker pitches (where the tracker's
+    grid registers on the printed dots), applied by bilinear resampling; ``tactile_noise`` (mm)
+    white noise per marker (a tracker noisier than the rig's). None of them moves a contact.
+    All zero: off.
+    """
 
     rotation_deg: float = 15.0
     translation: float = 0.03
+    tactile_gain: float = 0.0
+    tactile_shift: float = 0.0
+    tactile_noise: float = 0.0
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.rotation_deg <= 180.0 or self.translation < 0:
             raise ValueError("rotation_deg must lie in [0, 180] and translation be >= 0")
+        if min(self.tactile_gain, self.tactile_shift, self.tactile_noise) < 0:
+            raise ValueError("tactile_gain, tactile_shift and tactile_noise must be >= 0")
+
+    @property
+    def moves_clouds(self) -> bool:
+        return self.rotation_deg > 0 or self.translation > 0
+
+    @property
+    def perturbs_gels(self) -> bool:
+        return max(self.tactile_gain, self.tactile_shift, self.tactile_noise) > 0
 
     @property
     def active(self) -> bool:
-        return self.rotation_deg > 0 or self.translation > 0
+        return self.moves_clouds or self.perturbs_gels
 
 
 def augment(batch: Batch, head: Head, cfg: AugmentConfig, generator: torch.Generator) -> None:
-    """Move each cloud of ``batch`` (and the head's camera-frame targets) rigidly about its
-    centroid, in place."""
+    """Augment ``batch`` in place: move each cloud (and the head's camera-frame targets)
+    rigidly about its centroid, and perturb each gel's marker field (when the batch has one).
+    A missing modality's values are perturbed too; the model sets them aside by ``present``."""
+    if cfg.moves_clouds:
+        _move_clouds(batch, head, cfg, generator)
+    if cfg.perturbs_gels and "tactile" in batch.inputs:
+        batch.inputs["tactile"] = _perturb_gels(batch.inputs["tactile"], cfg, generator)
+
+
+def _move_clouds(batch: Batch, head: Head, cfg: AugmentConfig,
+                 generator: torch.Generator) -> None:
     points = batch.inputs["points"]  # (B, M, 3)
     B, like = points.shape[0], {"device": points.device, "dtype": points.dtype}
     axis = F.normalize(torch.randn(B, 3, generator=generator, **like), dim=1)
@@ -161,3 +195,26 @@ def augment(batch: Batch, head: Head, cfg: AugmentConfig, generator: torch.Gener
 
     batch.inputs["points"] = move(points)
     head.move_targets(batch.targets, move)
+
+
+def _perturb_gels(tactile: Tensor, cfg: AugmentConfig, generator: torch.Generator) -> Tensor:
+    """``tactile`` (B, G, H, W, 2) with each gel's field shifted, scaled and noised."""
+    B, G, H, W, _ = tactile.shape
+    like = {"device": tactile.device, "dtype": tactile.dtype}
+    field = tactile.reshape(B * G, H, W, 2).permute(0, 3, 1, 2)  # (BG, 2, H, W)
+    if cfg.tactile_shift > 0:
+        # align_corners grid: one marker pitch is 2 / (n - 1) in normalised coordinates
+        step = (torch.rand(B * G, 2, generator=generator, **like) * 2 - 1) * cfg.tactile_shift
+        step = step * torch.tensor([2 / max(W - 1, 1), 2 / max(H - 1, 1)], **like)
+        theta = torch.zeros(B * G, 2, 3, **like)
+        theta[:, 0, 0] = theta[:, 1, 1] = 1
+        theta[:, :, 2] = step
+        grid = F.affine_grid(theta, [B * G, 2, H, W], align_corners=True)
+        field = F.grid_sample(field, grid, mode="bilinear", padding_mode="border",
+                              align_corners=True)
+    if cfg.tactile_gain > 0:
+        field = field * (1 + cfg.tactile_gain * torch.randn(B * G, 1, 1, 1, generator=generator,
+                                                              **like))
+    if cfg.tactile_noise > 0:
+        field = field + cfg.tactile_noise * torch.randn(field.shape, generator=generator, **like)
+    return field.permute(0, 2, 3, 1).reshape(B, G, H, W, 2)

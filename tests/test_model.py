@@ -225,3 +225,27 @@ def test_zero_filled_baselines_see_zeros_where_a_modality_is_missing():
     assert torch.equal(missing, skipped)  # a condition and a drop-out are the same zeros
     torch.testing.assert_close(missing, explicit)  # ... the raw input set to zero
     assert not model.mask_token.requires_grad and with_mask.shape == missing.shape
+
+
+def test_the_tcp_readout_adds_a_training_signal_and_changes_no_output():
+    from dataclasses import replace
+
+    torch.manual_seed(0)
+    plain = UNIC(SMALL, SHAPES).eval()
+    torch.manual_seed(0)
+    model = UNIC(replace(SMALL, tcp_aux=0.5), SHAPES).eval()
+    x = frames(4)
+    torch.testing.assert_close(run(model, x), run(plain, x))  # same start, same map
+    _, g = run(model.train(), x, with_global=True)
+    tcp = torch.rand(4, 3) * 0.2
+    has = torch.tensor([True, False, True, False])
+    loss = model.tcp_loss(g, tcp, has)
+    norm = model.norm["points"]
+    err = model.tcp_readout(g) - (tcp - norm.mean) / norm.std
+    torch.testing.assert_close(loss, err[has].square().mean())  # frames without a pose: none
+    assert model.tcp_loss(g, tcp, torch.zeros(4, dtype=torch.bool)) == 0
+    loss.backward()
+    assert model.tcp_readout.weight.grad.abs().sum() > 0
+    assert model.trunk[0].qkv.weight.grad.abs().sum() > 0  # it trains the trunk too
+    with pytest.raises(ValueError, match="tcp_aux"):
+        ModelConfig(tcp_aux=-1.0)

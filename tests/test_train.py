@@ -16,10 +16,11 @@ from safetensors.torch import load_file
 
 from ingest import ingest, load_ingest_config
 from store import open_store
-from store.errors import CheckpointError, ConfigError
+from store.errors import CheckpointError, ConfigError, DataError
 from store.schema import SUBSETS
-from unic.checkpoint import CHECKPOINT, read_checkpoint
+from unic.checkpoint import CHECKPOINT, build_model, read_checkpoint
 from unic.config import METHODS, load_train_config, parse_overrides, resolve, shadowed
+from unic.data import load_frames
 from unic.device import resolve_device
 from unic.infer import ContactEstimator
 from unic.train import EpochEvent, run_dir, train_runs
@@ -210,13 +211,17 @@ def test_augmentation_moves_each_cloud_rigidly_with_its_targets():
     points = torch.rand(6, 200, 3, dtype=torch.float64)
     targets = points[:, :16].clone()
     targets[4:] = 0  # frames without contact: the paper's zeros
-    batch = Batch({"points": points.clone()}, {}, torch.zeros(6, 200), {"targets": targets})
+    tcp = points[:, 0] + 0.05  # the TCP readout's target, beside the cloud
+    batch = Batch({"points": points.clone()}, {}, torch.zeros(6, 200),
+                  {"targets": targets, "tcp": tcp.clone()})
     head = RegressionHead(ModelConfig(head="regression"))
     augment(batch, head, AugmentConfig(rotation_deg=30.0, translation=0.05), gen)
     moved = batch.inputs["points"]
     assert (moved - points).abs().max() > 1e-3  # it moved
     diff = lambda x: x[:, :, None] - x[:, None]  # noqa: E731 (B, M, M, 3)
     torch.testing.assert_close(diff(moved).norm(dim=-1), diff(points).norm(dim=-1))
+    torch.testing.assert_close((moved - batch.targets["tcp"][:, None]).norm(dim=-1),
+                               (points - tcp[:, None]).norm(dim=-1))  # the TCP moved with it
     torch.testing.assert_close(batch.targets["targets"][:4], moved[:4, :16])
     assert (batch.targets["targets"][4:] == 0).all()  # no contact stays at the origin
     shift = moved.mean(1) - points.mean(1)
@@ -256,6 +261,21 @@ def test_gel_augmentation_shifts_scales_and_noises_each_finger_alone():
     torch.testing.assert_close(run(tactile_noise=0.05), noise + field)  # seeded: repeatable
     with pytest.raises(ValueError, match="tactile_gain"):
         AugmentConfig(tactile_noise=-0.1)
+
+
+def test_the_tcp_readout_trains_where_the_store_has_the_pose(tiny_store, tiny_recording,
+                                                            tmp_path):
+    cfg = load_train_config("tiny", overrides={"model": {"tcp_aux": 0.5}})
+    train_runs(tiny_store, ["unic"], [0], tmp_path / "runs", cfg)
+    ckpt = read_checkpoint(run_dir(tmp_path / "runs", "unic", 0))
+    model = build_model(ckpt)
+    assert model.tcp_readout is not None and ckpt.train_config().model.tcp_aux == 0.5
+    assert torch.isfinite(model.tcp_readout.weight).all()
+    bare = tmp_path / "no-pose"  # a rig logged without a calibrated camera pose
+    ingest([tiny_recording], bare, load_ingest_config(
+        overrides={"modalities": ["points", "rotation", "wrench", "tactile"]}), workers=1)
+    with pytest.raises(DataError, match=r"no-pose.*tcp_aux needs the TCP pose"):
+        load_frames(open_store(bare), "train", cfg.labels, [cfg.model])
 
 
 def test_resume_refuses_a_changed_store_version_unless_allowed(tiny_store, tmp_path,

@@ -47,9 +47,9 @@ class FrameSet:
     ``inputs`` (modality -> (F, *shape), raw physical values, e.g. ``points`` (F, M, 3) m) and
     ``present`` (modality -> (F,) bool) for the modalities of the store; ``labels`` (F, M) in
     [-1, 1]; ``targets`` the head's extra training targets (name -> (F, ...); the end-to-end
-    targets (F, L, 3) m); ``has_contact`` (F,) bool; ``episode_id`` and ``frame_index`` (F,)
-    numpy; ``objects`` (F,) ``seen``/``unseen`` and ``subsets`` subset name → (F,) bool, from
-    the episode table.
+    targets (F, L, 3) m) and the TCP readout's (``tcp``, ``has_tcp``, for ``model.tcp_aux``);
+    ``has_contact`` (F,) bool; ``episode_id`` and ``frame_index`` (F,) numpy; ``objects``
+    (F,) ``seen``/``unseen`` and ``subsets`` subset name → (F,) bool, from the episode table.
     """
 
     inputs: dict[str, Tensor]
@@ -108,6 +108,8 @@ def load_frames(store: Any, split: str | None, labels: LabelConfig,
     targets: dict[str, Tensor] = {}
     for cfg in models:
         targets |= head_class(cfg.head).targets(cfg, points, label)
+    if any(cfg.tcp_aux > 0 for cfg in models):
+        targets |= _tcp_targets(store, tensors)
     episode_id = np.asarray(frames.episode_id)
     ids, frame_episode = np.unique(episode_id, return_inverse=True)  # episode of each frame
     by_id = {row["episode_id"]: row for row in store.episodes.iter_rows(named=True)}
@@ -120,6 +122,15 @@ def load_frames(store: Any, split: str | None, labels: LabelConfig,
         subsets={s: np.array([bool(r[s]) for r in rows], dtype=bool)[frame_episode]
                  for s in SUBSETS},
     )
+
+
+def _tcp_targets(store: Any, tensors: Any) -> dict[str, Tensor]:
+    """The TCP readout's targets: ``tcp`` (F, 3) m, camera frame, and ``has_tcp`` (F,) bool."""
+    present = tensors.present.get("tcp_pose")
+    if present is None or not bool(present.any()):
+        raise DataError(f"{store.path}: model.tcp_aux needs the TCP pose in the camera frame "
+                        "(tcp_pose: a hand-eye calibration, or TF), which no frame of it has")
+    return {"tcp": tensors.values["tcp_pose"][:, :3].contiguous(), "has_tcp": present}
 
 
 @dataclass(frozen=True)
@@ -195,6 +206,8 @@ def _move_clouds(batch: Batch, head: Head, cfg: AugmentConfig,
 
     batch.inputs["points"] = move(points)
     head.move_targets(batch.targets, move)
+    if "tcp" in batch.targets:  # the TCP readout's, camera frame
+        batch.targets["tcp"] = move(batch.targets["tcp"][:, None])[:, 0]
 
 
 def _perturb_gels(tactile: Tensor, cfg: AugmentConfig, generator: torch.Generator) -> Tensor:

@@ -59,7 +59,10 @@ class ModelConfig:
     baselines). ``head`` names
     an entry of ``unic.heads.HEADS``; ``patch_threshold`` is the sampling head's patch rule
     (affordance above it; the paper's 0) and ``contact_distance`` (m) the regression head's
-    (mean of the L points at least this far from the camera).
+    (mean of the L points at least this far from the camera). ``tcp_aux`` > 0 adds a linear
+    readout of the TCP position in the camera frame from the global feature, trained with
+    that weight against the store's ``tcp_pose`` where a frame has it (a training target
+    only: inference neither needs nor uses the pose; docs/model.md).
     """
 
     modalities: tuple[str, ...] = PAPER_MODALITIES
@@ -82,6 +85,7 @@ class ModelConfig:
     mask_ratio: float = 0.25
     modality_dropout: float = 0.15
     missing: Literal["mask_token", "zeros"] = "mask_token"
+    tcp_aux: float = 0.0
 
     def __post_init__(self) -> None:
         if not self.modalities or len(set(self.modalities)) != len(self.modalities):
@@ -106,6 +110,8 @@ class ModelConfig:
                              f"{self.mask_ratio} and {self.modality_dropout}")
         if not -1.0 <= self.patch_threshold < 1.0 or self.contact_distance < 0:
             raise ValueError("patch_threshold must lie in [-1, 1), contact_distance be >= 0")
+        if self.tcp_aux < 0:
+            raise ValueError(f"tcp_aux must be >= 0, got {self.tcp_aux}")
         positive = ("width", "tokens", "heads", "trunk_layers", "mlp_ratio", "state_hidden",
                     "tactile_patch", "tactile_width", "regression_points")
         for name in positive:
@@ -273,6 +279,8 @@ class UNIC(nn.Module):
         # Without masked fusion the model has no mechanism for a missing modality (the paper's
         # baseline): its mask token stays at initialisation, not learnt from sensor drop-outs.
         self.mask_token.requires_grad_(self.masked_fusion)
+        # Made last, so that the rest starts from the same weights as without it.
+        self.tcp_readout = nn.Linear(cfg.width, 3) if cfg.tcp_aux > 0 else None
 
     @property
     def masked_fusion(self) -> bool:
@@ -330,9 +338,11 @@ class UNIC(nn.Module):
 
     def forward(self, inputs: Mapping[str, Tensor], present: Mapping[str, Tensor],
                 generator: torch.Generator | None = None, skip: Collection[str] = (),
-                members: Tensor | None = None) -> Tensor:
+                members: Tensor | None = None, with_global: bool = False
+                ) -> Tensor | tuple[Tensor, Tensor]:
         """The head's output (e.g. the affordance map (B, M) in [-1, 1]) for raw ``inputs``
-        (modality -> (B, *shape)) and ``present`` (modality -> (B,) bool).
+        (modality -> (B, *shape)) and ``present`` (modality -> (B,) bool); with
+        ``with_global``, the pair (output, global feature (B, D)), for the auxiliary loss.
 
         In training mode the head gives what its loss needs (the map unclamped) and, with
         ``mask_ratio > 0``, tokens are masked at random (drawn from ``generator``). Inputs of
@@ -350,7 +360,17 @@ class UNIC(nn.Module):
         for block in self.trunk:
             x = block(x)
         g = self.ln_f(x).mean(1)  # (B, D)
-        return self.head(g, normed[REFERENCE], self.norm[REFERENCE])
+        out = self.head(g, normed[REFERENCE], self.norm[REFERENCE])
+        return (out, g) if with_global else out
+
+    def tcp_loss(self, g: Tensor, tcp: Tensor, has_pose: Tensor) -> Tensor:
+        """Mean squared error of the TCP readout of the global features ``g`` (B, D) against
+        the TCP positions ``tcp`` (B, 3) m, camera frame, in the cloud's normalised units,
+        over the frames ``has_pose`` (B,) marks (0 when none is)."""
+        norm = self.norm[REFERENCE]
+        err = self.tcp_readout(g) - (tcp - norm.mean) / norm.std  # (B, 3)
+        weight = has_pose.to(err.dtype)
+        return (err.square().mean(1) * weight).sum() / weight.sum().clamp(min=1.0)
 
     def _zero_filled(self, inputs: Mapping[str, Tensor], present: Mapping[str, Tensor],
                      skip: Collection[str]) -> tuple[dict[str, Tensor], dict[str, Tensor], tuple]:

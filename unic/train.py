@@ -157,12 +157,17 @@ def train_step(model: UNIC, batch: Batch, cfg: TrainConfig, optimizer: torch.opt
                forward: torch.nn.Module | None = None) -> Tensor:
     """One optimisation step on ``batch`` (as ``FrameSet.batch`` gives it, changed in place):
     augmentation, forward pass through ``forward`` (the model, or its DDP wrapper), the head's
-    loss, backward, gradient clipping, optimiser step. Returns the detached loss. The training
-    loop and ``bench.model_latency`` both time this one step."""
+    loss (plus the TCP readout's, with ``model.tcp_aux``), backward, gradient clipping,
+    optimiser step. Returns the detached loss. The training loop and ``bench.model_latency``
+    both time this one step."""
     if cfg.augment.active:
         augment(batch, model.head, cfg.augment, moving)
-    out = (forward or model)(batch.inputs, batch.present, generator=masking)
+    out, g = (forward or model)(batch.inputs, batch.present, generator=masking,
+                                with_global=True)
     loss = model.head.loss(out, batch.labels, batch.targets, cfg, model.norm["points"])
+    if model.tcp_readout is not None:
+        loss = loss + model.cfg.tcp_aux * model.tcp_loss(g, batch.targets["tcp"],
+                                                         batch.targets["has_tcp"])
     optimizer.zero_grad(set_to_none=True)
     loss.backward()
     if cfg.grad_clip > 0:

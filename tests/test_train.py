@@ -271,6 +271,11 @@ def test_the_tcp_readout_trains_where_the_store_has_the_pose(tiny_store, tiny_re
     model = build_model(ckpt)
     assert model.tcp_readout is not None and ckpt.train_config().model.tcp_aux == 0.5
     assert torch.isfinite(model.tcp_readout.weight).all()
+    from bench.tcp_readout import table
+
+    rows = table(tmp_path / "runs", 50)  # what the benchmark reports of such a run
+    assert rows["split"][0] == "train" and "val" in rows["split"].to_list()
+    assert 40 <= rows["frames"][0] <= 50 and (rows["mean_mm"] > 0).all()
     bare = tmp_path / "no-pose"  # a rig logged without a calibrated camera pose
     ingest([tiny_recording], bare, load_ingest_config(
         overrides={"modalities": ["points", "rotation", "wrench", "tactile"]}), workers=1)

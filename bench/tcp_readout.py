@@ -1,0 +1,93 @@
+"""How well the trunk of a run trained with ``model.tcp_aux`` locates the gripper in the cloud.
+
+    python -m bench.tcp_readout RUNS [--frames 1500] [--json out.json]
+
+For every run under ``RUNS`` (a ``unic train`` output folder) whose model has the TCP readout,
+the distance (mm) between the readout of its global feature and the store's TCP position in
+the camera frame: on a sample of ``--frames`` train frames (seen objects, drawn with seed 0)
+and on the validation split, all modalities present. Compare with ``bench.signal_information``'s
+"TCP position (camera frame): points", a network trained for that alone. Not a test: nothing
+is asserted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+import polars as pl
+import torch
+
+from bench.common import machine
+from evaluate.runner import find_runs, open_runs_store
+from store.atomic import write_text_atomic
+from store.modalities import REFERENCE
+from unic.checkpoint import build_model, read_checkpoint
+from unic.data import FrameSet, load_frames
+from unic.model import UNIC
+from unic.validate import load_validation
+
+
+@torch.inference_mode()
+def readout_error(model: UNIC, frames: FrameSet, batch_size: int = 64) -> np.ndarray:
+    """Per frame with a TCP pose, the readout's distance to it (mm)."""
+    model.eval()
+    norm = model.norm[REFERENCE]
+    errors = []
+    for start in range(0, len(frames), batch_size):
+        index = torch.arange(start, min(start + batch_size, len(frames)))
+        batch = frames.batch(index, "cpu", model.cfg.modalities)
+        _, g = model(batch.inputs, batch.present, with_global=True)
+        tcp = model.tcp_readout(g) * norm.std + norm.mean  # (B, 3) m
+        has = frames.present["tcp_pose"][index]
+        true = frames.inputs["tcp_pose"][index, :3]
+        errors.append(((tcp - true).norm(dim=1) * 1000)[has].numpy())
+    return np.concatenate(errors)
+
+
+def table(runs: Path, n_frames: int) -> pl.DataFrame:
+    """Rows: method, seed, split, objects, mean_mm, median_mm, frames."""
+    found = list(find_runs(runs))
+    store, labels = open_runs_store(found)
+    train = load_frames(store, "train", labels)
+    train = train.select(np.sort(np.random.default_rng(0).permutation(len(train))[:n_frames]))
+    val = load_validation(store, labels)
+    sets = [("train", "seen", train)] + [
+        ("val", o, val.select(np.flatnonzero(val.objects == o))) for o in ("seen", "unseen")]
+    rows = []
+    for run in found:
+        model = build_model(read_checkpoint(run.folder))
+        if model.tcp_readout is None:
+            continue
+        for split, objects, frames in sets:
+            err = readout_error(model, frames)
+            if not len(err):  # no frame of this set has a pose
+                continue
+            rows.append({"method": run.method, "seed": run.seed, "split": split,
+                         "objects": objects, "mean_mm": float(err.mean()),
+                         "median_mm": float(np.median(err)), "frames": len(err)})
+    if not rows:
+        raise SystemExit(f"{runs}: no run has a TCP readout (train with --set model.tcp_aux=W)")
+    return pl.DataFrame(rows)
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("runs", type=Path)
+    p.add_argument("--frames", type=int, default=1500, help="train frames to score")
+    p.add_argument("--json", type=Path, help="also write the rows here")
+    args = p.parse_args()
+    print(machine())
+    rows = table(args.runs, args.frames)
+    with pl.Config(tbl_rows=-1, tbl_cols=-1, float_precision=1):
+        print(rows)
+        print(rows.group_by("method", "split", "objects", maintain_order=True)
+              .agg(pl.col("mean_mm").mean(), pl.col("median_mm").mean()))
+    if args.json:
+        write_text_atomic(args.json, json.dumps(rows.to_dicts(), indent=1) + "\n")
+
+
+if __name__ == "__main__":
+    main()

@@ -144,12 +144,11 @@ class AugmentConfig:
 
     The gels, each finger drawn on its own: they stand for another sensor of the same model,
     so that the map cannot key on one gel's exact field (docs/model.md). ``tactile_gain`` is
-    the relative std of a scale of the whole marker field (gel-to-gel stiffness: the shear
-    modulus of a cast silicone varies by about a fifth between pours); ``tactile_shift`` the
-    largest shift of the marker grid against the gel, in marker pitches (where the tracker's
-    grid registers on the printed dots), applied by bilinear resampling; ``tactile_noise`` (mm)
-    white noise per marker (a tracker noisier than the rig's). None of them moves a contact.
-    All zero: off.
+    the relative std of a scale of the whole marker field (gels differ in stiffness, and their
+    lighting biases the marker centroids); ``tactile_shift`` the largest shift of the marker
+    grid against the gel, in marker pitches (where the tracker's grid registers on the printed
+    dots), applied by bilinear resampling; ``tactile_noise`` (mm) white noise per marker (a
+    tracker noisier than the rig's). None of them moves a contact. All zero: off.
     """
 
     rotation_deg: float = 15.0

@@ -23,28 +23,18 @@ import torch
 from bench.common import machine
 from evaluate.runner import find_runs, open_runs_store
 from store.atomic import write_text_atomic
-from store.modalities import REFERENCE
 from unic.checkpoint import build_model, read_checkpoint
 from unic.data import FrameSet, load_frames
 from unic.model import UNIC
-from unic.validate import load_validation
+from unic.validate import load_validation, predict
 
 
-@torch.inference_mode()
-def readout_error(model: UNIC, frames: FrameSet, batch_size: int = 64) -> np.ndarray:
+def readout_error(model: UNIC, frames: FrameSet) -> np.ndarray:
     """Per frame with a TCP pose, the readout's distance to it (mm)."""
-    model.eval()
-    norm = model.norm[REFERENCE]
-    errors = []
-    for start in range(0, len(frames), batch_size):
-        index = torch.arange(start, min(start + batch_size, len(frames)))
-        batch = frames.batch(index, "cpu", model.cfg.modalities)
-        _, g = model(batch.inputs, batch.present, with_global=True)
-        tcp = model.tcp_readout(g) * norm.std + norm.mean  # (B, 3) m
-        has = frames.present["tcp_pose"][index]
-        true = frames.inputs["tcp_pose"][index, :3]
-        errors.append(((tcp - true).norm(dim=1) * 1000)[has].numpy())
-    return np.concatenate(errors)
+    with torch.inference_mode():
+        tcp = model.tcp_position(predict(model, frames, with_global=True))  # (F, 3) m
+    err = (tcp - frames.inputs["tcp_pose"][:, :3]).norm(dim=1) * 1000
+    return err[frames.present["tcp_pose"]].numpy()
 
 
 def table(runs: Path, n_frames: int) -> pl.DataFrame:

@@ -171,10 +171,6 @@ class AugmentConfig:
     def perturbs_gels(self) -> bool:
         return max(self.tactile_gain, self.tactile_shift, self.tactile_noise) > 0
 
-    @property
-    def active(self) -> bool:
-        return self.moves_clouds or self.perturbs_gels
-
 
 def augment(batch: Batch, head: Head, cfg: AugmentConfig, generator: torch.Generator) -> None:
     """Augment ``batch`` in place: move each cloud (and the head's camera-frame targets)

@@ -363,6 +363,12 @@ class UNIC(nn.Module):
         out = self.head(g, normed[REFERENCE], self.norm[REFERENCE])
         return (out, g) if with_global else out
 
+    def tcp_position(self, g: Tensor) -> Tensor:
+        """The TCP readout of the global features ``g`` (B, D): positions (B, 3) m, camera
+        frame."""
+        norm = self.norm[REFERENCE]
+        return self.tcp_readout(g) * norm.std + norm.mean
+
     def tcp_loss(self, g: Tensor, tcp: Tensor, has_pose: Tensor) -> Tensor:
         """Mean squared error of the TCP readout of the global features ``g`` (B, D) against
         the TCP positions ``tcp`` (B, 3) m, camera frame, in the cloud's normalised units,

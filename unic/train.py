@@ -160,8 +160,7 @@ def train_step(model: UNIC, batch: Batch, cfg: TrainConfig, optimizer: torch.opt
     loss (plus the TCP readout's, with ``model.tcp_aux``), backward, gradient clipping,
     optimiser step. Returns the detached loss. The training loop and ``bench.model_latency``
     both time this one step."""
-    if cfg.augment.active:
-        augment(batch, model.head, cfg.augment, moving)
+    augment(batch, model.head, cfg.augment, moving)
     out, g = (forward or model)(batch.inputs, batch.present, generator=masking,
                                 with_global=True)
     loss = model.head.loss(out, batch.labels, batch.targets, cfg, model.norm["points"])

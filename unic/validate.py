@@ -51,8 +51,9 @@ def load_validation(store: Any, labels: LabelConfig, max_frames: int | None = No
 
 @torch.inference_mode()
 def predict(model: UNIC, frames: FrameSet, condition: Condition = CONDITIONS[0],
-            batch_size: int = 32) -> Tensor:
-    """Model output for every frame under ``condition``, on the CPU: (F, M) or (F, L, 3).
+            batch_size: int = 32, with_global: bool = False) -> Tensor:
+    """Model output for every frame under ``condition``, on the CPU: (F, M) or (F, L, 3);
+    with ``with_global``, the global features (F, D) instead.
 
     Runs on the model's device, in eval mode (the mode is restored afterwards).
     """
@@ -64,7 +65,8 @@ def predict(model: UNIC, frames: FrameSet, condition: Condition = CONDITIONS[0],
     for start in range(0, len(frames), batch_size):
         batch = frames.batch(torch.arange(start, min(start + batch_size, len(frames))), device,
                              model.cfg.modalities)
-        outputs.append(model(batch.inputs, batch.present, skip=skip).float().cpu())
+        out = model(batch.inputs, batch.present, skip=skip, with_global=with_global)
+        outputs.append((out[1] if with_global else out).float().cpu())
     model.train(was_training)
     return torch.cat(outputs)
 

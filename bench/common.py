@@ -1,8 +1,9 @@
-"""What every benchmark prints about the machine it ran on, and an ingest measured in a
-process of its own."""
+"""What every benchmark prints about the machine it ran on, how it writes its figures, and an
+ingest measured in a process of its own."""
 
 from __future__ import annotations
 
+import json
 import os
 import platform
 import re
@@ -11,6 +12,7 @@ import sys
 import time
 from pathlib import Path
 
+from store.atomic import write_text_atomic
 from store.provenance import cpu_model
 
 _RSS = re.compile(r"Maximum resident set size \(kbytes\): (\d+)")
@@ -25,6 +27,14 @@ def machine() -> str:
         mem = float("nan")
     return (f"{cpu}; {os.cpu_count()} cores; {mem:.0f} GiB; Python {platform.python_version()}; "
             f"{platform.system()} {platform.release()}")
+
+
+def write_json(path: str | Path, figures: object) -> None:
+    """Write a benchmark's ``figures`` to ``path`` as indented JSON, atomically, making its
+    folder if it does not exist yet."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    write_text_atomic(path, json.dumps(figures, indent=1) + "\n")
 
 
 def measured_ingest(inputs: list[Path], store: Path, workers: int,

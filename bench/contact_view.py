@@ -22,16 +22,14 @@ asserted.
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 import numpy as np
 from scipy.spatial import cKDTree
 
-from bench.common import machine
+from bench.common import machine, write_json
 from bench.signal_information import contact_centroids
 from store import open_store
-from store.atomic import write_text_atomic
 
 
 def contact_view(store: Path) -> dict:
@@ -74,8 +72,7 @@ def main() -> None:
               f"{r['nearest_p50_mm']:>8.1f} / {r['nearest_p90_mm']:<7.1f} "
               f"{r['beyond_10mm']:>7.3f} {r['beyond_25mm']:>7.3f}")
     if args.json:
-        write_text_atomic(Path(args.json), json.dumps({"machine": machine(), "stores": rows},
-                                                      indent=1) + "\n")
+        write_json(args.json, {"machine": machine(), "stores": rows})
 
 
 if __name__ == "__main__":

@@ -13,15 +13,13 @@ fixed seed (0). Not a test: nothing is asserted.
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 import numpy as np
 import polars as pl
 
-from bench.common import machine
+from bench.common import machine, write_json
 from evaluate.runner import find_runs, open_runs_store
-from store.atomic import write_text_atomic
 from store.schema import METRICS
 from unic.checkpoint import build_model, read_checkpoint
 from unic.data import load_frames
@@ -74,7 +72,7 @@ def main() -> None:
             if len(table):
                 print(f"\n{metric} (seen objects)\n{table}")
     if args.json:
-        write_text_atomic(args.json, json.dumps(rows.to_dicts(), indent=1) + "\n")
+        write_json(args.json, rows.to_dicts())
 
 
 if __name__ == "__main__":

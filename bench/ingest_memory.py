@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from bench.common import machine, measured_ingest
+from bench.common import machine, measured_ingest, write_json
 
 
 def write_recordings(folder: Path, count: int, tactile: bool) -> None:
@@ -97,7 +97,7 @@ def main(argv: list[str] | None = None) -> None:
             rows.append(row)
     print(f"machine: {machine()}")
     if args.json:
-        args.json.write_text(json.dumps({"machine": machine(), "runs": rows}, indent=1) + "\n")
+        write_json(args.json, {"machine": machine(), "runs": rows})
 
 
 if __name__ == "__main__":

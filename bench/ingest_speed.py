@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import argparse
 import concurrent.futures as cf
-import json
 import multiprocessing
 import os
 import shutil
@@ -35,8 +34,7 @@ from typing import Any
 
 import numpy as np
 
-from bench.common import machine, measured_ingest
-from store.atomic import write_text_atomic
+from bench.common import machine, measured_ingest, write_json
 
 
 def record(preset: str, out: Path, seed: int) -> float:
@@ -244,7 +242,7 @@ def main() -> None:
             shutil.rmtree(tmp, ignore_errors=True)
         _print_session(figures)
         if args.json:
-            write_text_atomic(args.json, json.dumps(figures, indent=1) + "\n")
+            write_json(args.json, figures)
         return
     try:
         data = args.data or tmp / "data"
@@ -266,7 +264,7 @@ def main() -> None:
         shutil.rmtree(tmp, ignore_errors=True)
     _print(figures)
     if args.json:
-        write_text_atomic(args.json, json.dumps(figures, indent=1) + "\n")
+        write_json(args.json, figures)
 
 
 def _print_session(figures: dict[str, Any]) -> None:

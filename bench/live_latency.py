@@ -21,7 +21,6 @@ as a rig whose GelSight driver publishes pictures would be served.
 from __future__ import annotations
 
 import argparse
-import json
 import tempfile
 import time
 from pathlib import Path
@@ -29,13 +28,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from bench.common import machine
+from bench.common import machine, write_json
 from ingest import load_ingest_config
 from ingest.config import IngestConfig
 from record.sim import load_rig_config
 from record.sim.dataset import record_dataset
 from record.sim.rig import GEL_IMAGE_STREAMS
-from store.atomic import write_text_atomic
 from store.modalities import contract_shapes
 from unic.infer import ContactEstimator
 from unic.model import UNIC, ModelConfig
@@ -124,13 +122,12 @@ def main() -> None:
           f"paper's {PAPER_MS[0]}-{PAPER_MS[1]} ms")
     print(machine())
     if args.json:
-        write_text_atomic(Path(args.json), json.dumps(
-            {"machine": machine(), "minutes": replayed / 60, "backend": est.backend,
-             "frames": total.frames, "served": total.served, "dropped": total.dropped,
-             "rejected": total.rejected, "p50_ms": {s: v[0] for s, v in stats.items()},
-             "p99_ms": {s: v[1] for s, v in stats.items()},
-             "max_ms": {s: float(np.max(v)) for s, v in total.latency.items() if v}},
-            indent=1) + "\n")
+        write_json(args.json, {
+            "machine": machine(), "minutes": replayed / 60, "backend": est.backend,
+            "frames": total.frames, "served": total.served, "dropped": total.dropped,
+            "rejected": total.rejected, "p50_ms": {s: v[0] for s, v in stats.items()},
+            "p99_ms": {s: v[1] for s, v in stats.items()},
+            "max_ms": {s: float(np.max(v)) for s, v in total.latency.items() if v}})
 
 
 if __name__ == "__main__":

@@ -15,7 +15,6 @@ picture. Not a test: tests/test_ingest_rigs.py holds the 0.2 px bound.
 from __future__ import annotations
 
 import argparse
-import json
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -24,13 +23,12 @@ from typing import Any
 import cv2
 import numpy as np
 
-from bench.common import machine
+from bench.common import machine, write_json
 from ingest.config import GelImageConfig
 from ingest.markers import detect, order_grid, track
 from record.sim import load_rig_config
 from record.sim.config import GelImageParams
 from record.sim.rig import plan_episodes, simulate_episode
-from store.atomic import write_text_atomic
 
 
 def episodes(count: int, seed: int) -> list[tuple[list[np.ndarray], np.ndarray]]:
@@ -122,7 +120,7 @@ def main() -> None:
               f"of {f['markers']} markers ({f['lost_in_view_share']:.1%} while in view), "
               f"{f['ms_per_picture']:.1f} ms per picture")
     if args.json:
-        write_text_atomic(args.json, json.dumps(figures, indent=1) + "\n")
+        write_json(args.json, figures)
 
 
 if __name__ == "__main__":

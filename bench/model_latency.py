@@ -39,19 +39,17 @@ Weights are random (latency does not depend on them); ``--checkpoint`` times a t
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 import statistics
 import time
 from collections.abc import Callable
-from pathlib import Path
 
 import torch
 import torch.nn.functional as F
 
 from bench.common import machine as common_machine
-from store.atomic import write_text_atomic
+from bench.common import write_json
 from store.modalities import contract_shapes
 from store.schema import CONDITIONS, NUM_POINTS
 from unic.config import METHODS, TrainConfig, method_model
@@ -278,9 +276,8 @@ def main() -> None:
                   f"onnxruntime {fast:.3f} ms  train {fps:.0f} fr/s")
     print(f"\n{machine()}")
     if args.json:
-        write_text_atomic(Path(args.json), json.dumps(
-            {"machine": machine(), "latency": rows, "train_fps": speed, "sweep": sweep},
-            indent=1) + "\n")
+        write_json(args.json, {"machine": machine(), "latency": rows, "train_fps": speed,
+                               "sweep": sweep})
 
 
 if __name__ == "__main__":

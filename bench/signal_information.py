@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import argparse
 import copy
-import json
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -39,9 +38,8 @@ import torch
 from scipy.spatial.transform import Rotation
 from torch import nn
 
-from bench.common import machine
+from bench.common import machine, write_json
 from store import open_store
-from store.atomic import write_text_atomic
 from store.reader import FrameArrays, Store
 
 SUBSETS: tuple[tuple[str, ...], ...] = (
@@ -295,7 +293,7 @@ def main() -> None:
     print(format_table(info))
     print(f"{info['seconds']:.0f} s")
     if args.json:
-        write_text_atomic(args.json, json.dumps(info, indent=1) + "\n")
+        write_json(args.json, info)
 
 
 if __name__ == "__main__":

@@ -13,16 +13,14 @@ is asserted.
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 import numpy as np
 import polars as pl
 import torch
 
-from bench.common import machine
+from bench.common import machine, write_json
 from evaluate.runner import find_runs, open_runs_store
-from store.atomic import write_text_atomic
 from unic.checkpoint import build_model, read_checkpoint
 from unic.data import FrameSet, load_frames
 from unic.model import UNIC
@@ -76,7 +74,7 @@ def main() -> None:
         print(rows.group_by("method", "split", "objects", maintain_order=True)
               .agg(pl.col("mean_mm").mean(), pl.col("median_mm").mean()))
     if args.json:
-        write_text_atomic(args.json, json.dumps(rows.to_dicts(), indent=1) + "\n")
+        write_json(args.json, rows.to_dicts())
 
 
 if __name__ == "__main__":

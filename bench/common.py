@@ -3,7 +3,6 @@ ingest measured in a process of its own."""
 
 from __future__ import annotations
 
-import json
 import os
 import platform
 import re
@@ -12,7 +11,7 @@ import sys
 import time
 from pathlib import Path
 
-from store.atomic import write_text_atomic
+from store.atomic import write_json_atomic
 from store.provenance import cpu_model
 
 _RSS = re.compile(r"Maximum resident set size \(kbytes\): (\d+)")
@@ -34,7 +33,7 @@ def write_json(path: str | Path, figures: object) -> None:
     folder if it does not exist yet."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    write_text_atomic(path, json.dumps(figures, indent=1) + "\n")
+    write_json_atomic(path, figures)
 
 
 def measured_ingest(inputs: list[Path], store: Path, workers: int,

@@ -23,7 +23,7 @@ import polars as pl
 from evaluate.replay import EpisodeReplay, write_replay
 from evaluate.timing import time_conditions
 from store import open_store, table_one
-from store.atomic import file_component, write_parquet_atomic, write_text_atomic
+from store.atomic import file_component, write_json_atomic, write_parquet_atomic
 from store.config import from_mapping
 from store.errors import ConfigError, DataError
 from store.provenance import provenance
@@ -278,6 +278,6 @@ def evaluate_runs(runs: str | Path, out: str | Path, store_path: str | Path | No
         "provenance": provenance(),
         "created": datetime.now(UTC).isoformat(timespec="seconds"),
     }
-    write_text_atomic(out / "evaluation.json", json.dumps(evaluation, indent=1) + "\n")
+    write_json_atomic(out / "evaluation.json", evaluation)
     log.info("%s: results of %d runs, %d replays", out, len(found), len(replays))
     return out

@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from store.atomic import write_text_atomic
+from store.atomic import write_json_atomic
 from store.contract import ANNOTATION_FORMAT, ANNOTATION_SUFFIX, LOG_SUFFIXES, check_labels
 from store.errors import DataError
 from store.meta import json_depth
@@ -124,7 +124,7 @@ def write_annotation(path: str | Path, ann: ContactAnnotation) -> None:
             doc["cloud_stamp_ns"] = int(ann.cloud_stamp_ns)
     else:
         doc["frames"] = [{"stamp_ns": int(s), "points": _round(p)} for s, p in ann.frames.items()]
-    write_text_atomic(path, json.dumps(doc, indent=1) + "\n")
+    write_json_atomic(path, doc)
 
 
 def read_annotation(path: str | Path) -> ContactAnnotation:

@@ -8,6 +8,7 @@ that temporary, which the next run ignores or removes.
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 import re
 import uuid
@@ -17,7 +18,7 @@ from pathlib import Path
 from typing import Any
 
 __all__ = ["TMP_PREFIX", "atomic_file", "file_component", "temp_sibling",
-           "write_parquet_atomic", "write_text_atomic"]
+           "write_json_atomic", "write_parquet_atomic", "write_text_atomic"]
 
 TMP_PREFIX = ".tmp-"
 """Temporary outputs are hidden (this prefix) and end in ``.part``: no glob for the final
@@ -66,6 +67,12 @@ def write_text_atomic(final: str | Path, text: str) -> None:
     """Write ``text`` to ``final`` atomically."""
     with atomic_file(final) as tmp:
         tmp.write_text(text)
+
+
+def write_json_atomic(final: str | Path, data: Any) -> None:
+    """Write ``data`` to ``final`` as JSON atomically, in the project's layout: indented by one
+    space, with a final newline."""
+    write_text_atomic(final, json.dumps(data, indent=1) + "\n")
 
 
 def write_parquet_atomic(final: str | Path, table: Any) -> None:

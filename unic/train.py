@@ -45,7 +45,7 @@ import torch
 import torch.distributed as dist
 from torch import Tensor
 
-from store.atomic import write_parquet_atomic, write_text_atomic
+from store.atomic import write_json_atomic, write_parquet_atomic
 from store.config import config_diff, to_dict
 from store.errors import CheckpointError, ConfigError
 from store.preprocess import Preprocess
@@ -304,8 +304,8 @@ def _train_one(store_path: Path, store: Any, data: FrameSet, evals: _EvalSets, m
         folder.mkdir(parents=True, exist_ok=True)
         _truncate(folder / "log.parquet", start)
         _truncate(folder / "loss.parquet", start)
-        write_text_atomic(folder / "config.json", json.dumps(
-            {**meta, **_provenance(folder, resumed=start > 0)}, indent=1) + "\n")
+        write_json_atomic(folder / "config.json",
+                          {**meta, **_provenance(folder, resumed=start > 0)})
     bar(start * _steps(cfg, len(data)), f"{method} seed {seed}")
     _fit(model, data, evals, cfg, method, seed, folder, meta, start, optimizer, world, device,
          bar, on_epoch)

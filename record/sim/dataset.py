@@ -23,7 +23,7 @@ from record.annotation import sidecar_path, write_annotation
 from record.sim.config import RigConfig
 from record.sim.rig import GEL_IMAGE_STREAMS, EpisodeSpec, plan_episodes, simulate_episode
 from record.writer import EpisodeWriter
-from store.atomic import TMP_PREFIX, write_text_atomic
+from store.atomic import TMP_PREFIX, write_json_atomic
 from store.config import to_dict
 from store.contract import ANNOTATION_SUFFIX
 from store.errors import ConfigError
@@ -147,7 +147,7 @@ def record_dataset(cfg: RigConfig, out: str | Path, seed: int, preset: str | Non
         return RecordSummary(out, len(specs), 0, 0, _bytes(out, specs), 0.0)
     out.mkdir(parents=True, exist_ok=True)
     manifest["episodes"] = len(specs)
-    write_text_atomic(out / MANIFEST, json.dumps(manifest, indent=1) + "\n")
+    write_json_atomic(out / MANIFEST, manifest)
     todo = [s for s in specs if not _complete(s, out)]
     start = time.perf_counter()
     frames = 0
@@ -160,6 +160,6 @@ def record_dataset(cfg: RigConfig, out: str | Path, seed: int, preset: str | Non
             progress(len(specs) - len(todo) + done, len(specs), frames)
     total_bytes = _bytes(out, specs)
     manifest.update(status="complete", bytes=total_bytes)
-    write_text_atomic(out / MANIFEST, json.dumps(manifest, indent=1) + "\n")
+    write_json_atomic(out / MANIFEST, manifest)
     return RecordSummary(out, len(specs), len(todo), frames, total_bytes,
                          time.perf_counter() - start)

@@ -76,7 +76,7 @@ class TrainConfig:
     betas: tuple[float, float] = (0.9, 0.99)
     grad_clip: float = 1.0
     loss: Literal["mse", "weighted_mse", "bce", "focal"] = "weighted_mse"
-    positive_weight: float = 5.0
+    positive_weight: float = 20.0
     logit_scale: float = 4.0
     focal_gamma: float = 2.0
     train_eval_frames: int = 512

@@ -158,12 +158,17 @@ class SamplingHead(Head):
               has_contact: Tensor) -> FrameScores:
         """An empty predicted patch is scored by its single highest point (and is a miss)."""
         affordance, points, labels = out.float(), points.float(), labels.float()
+        pred_mask, empty = self.scored_patch(affordance)
+        chamfer, point = contact_scores(points, pred_mask, points, labels, has_contact)
+        return FrameScores(chamfer, point, empty, affordance, has_contact)
+
+    def scored_patch(self, affordance: Tensor) -> tuple[Tensor, Tensor]:
+        """The points (F, M) bool the metrics score for the maps ``affordance`` (F, M): the
+        patch, or the single highest point where the patch is empty; and that emptiness (F,)."""
         patch = affordance > self.threshold  # (F, M)
         empty = ~patch.any(1)  # (F,)
         best = F.one_hot(affordance.argmax(1), affordance.shape[1]).bool()
-        pred_mask = torch.where(empty[:, None], best, patch)  # the empty-patch rule
-        chamfer, point = contact_scores(points, pred_mask, points, labels, has_contact)
-        return FrameScores(chamfer, point, empty, affordance, has_contact)
+        return torch.where(empty[:, None], best, patch), empty
 
 
 class RegressionHead(Head):

@@ -38,7 +38,7 @@ def test_the_losses_are_the_documented_formulas():
     out = out.detach()
     assert HEAD.loss(out, labels, {}, TrainConfig(loss="mse"), NORM) == pytest.approx(
         (out - labels).square().mean().item())
-    w = torch.where(labels > 0, 5.0, 1.0)
+    w = torch.where(labels > 0, TrainConfig().positive_weight, 1.0)
     assert HEAD.loss(out, labels, {}, TrainConfig(loss="weighted_mse"), NORM).item() == \
         pytest.approx(((w * (out - labels) ** 2).sum() / w.sum()).item())
     target = (labels + 1) / 2
@@ -47,6 +47,21 @@ def test_the_losses_are_the_documented_formulas():
         ((w * ce).sum() / w.sum()).item())
     focal = HEAD.loss(out, labels, {}, TrainConfig(loss="focal"), NORM)
     assert focal < HEAD.loss(out, labels, {}, TrainConfig(loss="bce"), NORM)  # (1 - p_t)^2 < 1
+
+
+@pytest.mark.parametrize("p", [0.03, 0.04, 0.06, 0.2])
+def test_weighted_mse_puts_a_point_in_the_patch_above_contact_probability_1_over_1_plus_w(p):
+    # A point in the true patch in a share p of its frames: the loss's best map value is the
+    # weighted mean of its labels, above 0 (in the patch) exactly when p > 1 / (1 + w).
+    cfg = TrainConfig()
+    labels = torch.where(torch.arange(1000) < 1000 * p, 1.0, -1.0)[None]  # (1, 1000)
+    values = torch.linspace(-1, 1, 801)
+    losses = torch.stack([HEAD.loss(torch.full_like(labels, v), labels, {}, cfg, NORM)
+                          for v in values])
+    best = values[losses.argmin()]
+    w = cfg.positive_weight
+    assert best == pytest.approx((w * p - (1 - p)) / (w * p + 1 - p), abs=2e-3)
+    assert (best > 0) == (p > 1 / (1 + w))
 
 
 def test_the_bce_decision_is_the_patch_rule():

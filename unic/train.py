@@ -375,7 +375,8 @@ def _restore(path: Path, resolved: dict[str, Any], model: UNIC,
             if k.removeprefix("config.") not in EXECUTION_KEYS]
     if diff:
         raise CheckpointError(f"{path}: checkpoint is of another config (differs in "
-                              f"{', '.join(diff)})")
+                              f"{', '.join(diff)}); resume it with the config it trained "
+                              "with, or train into another --out")
     load_state(model, ckpt.section("model"), path)
     state: dict[int, dict[str, Tensor]] = {}
     try:

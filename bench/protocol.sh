@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The CPU benchmark protocol behind reports/benchmark: record, ingest, train 4 methods x 3
-# seeds, evaluate, report. About 48 to 62 minutes on 2 cores (training 41 to 55), by the day's machine; see
-# reports/benchmark/README.md. Usage: bench/protocol.sh [DATA_DIR]
+# seeds, evaluate, report. About 48 to 62 minutes on 2 cores (training 41 to 55), by the
+# day's machine; see reports/benchmark/README.md. Usage: bench/protocol.sh [DATA_DIR]
 set -euo pipefail
 cd "$(dirname "$0")/.."
 data="${1:-data/benchmark}"

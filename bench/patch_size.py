@@ -47,7 +47,7 @@ def patch_rows(runs: Path, seed: int) -> list[dict[str, object]]:
     store, labels = open_runs_store(found)
     frames = load_validation(store, labels)
     true = frames.labels > 0  # (F, M)
-    scored = frames.subsets["all_contact"] & frames.has_contact.numpy() & true.any(1).numpy()
+    scored = frames.subsets["all_contact"] & true.any(1).numpy()  # a true patch: contact
     points = frames.inputs["points"]
     rows = []
     for run in found:
@@ -56,7 +56,7 @@ def patch_rows(runs: Path, seed: int) -> list[dict[str, object]]:
             continue
         affordance = predict(model, frames, CONDITIONS[0])
         pred, empty = model.head.scored_patch(affordance)
-        size = (affordance > model.head.threshold).sum(1).numpy()
+        size = torch.where(empty, 0, pred.sum(1)).numpy()  # a miss's patch has no point
         for objects in OBJECT_SETS:
             rows_of = np.flatnonzero(scored & (frames.objects == objects))
             split = np.array([halves(points[i], pred[i], true[i]) for i in rows_of])

@@ -50,18 +50,17 @@ def test_estimator_gives_the_evaluation_map(run, val, backend, cond):
 
 
 @pytest.mark.parametrize("backend", BACKENDS)
-def test_a_max_pooled_model_gives_the_evaluation_map(run, val, backend, tmp_path):
+def test_a_max_pooled_model_gives_the_evaluation_map(run, est, val, backend, tmp_path):
     # Max pooling in the point cells is a scatter_reduce: every backend (the ONNX export,
     # tracing) must keep it. Both poolings have the same weights, so the header switches them.
     path = _with_meta(run, tmp_path, _set_model("point_pool", "max"))
-    est = ContactEstimator.load(path, backend=backend, warm_up=False)
-    assert est.model.cfg.point_pool == "max"
+    pooled = ContactEstimator.load(path, backend=backend, warm_up=False)
+    assert pooled.model.cfg.point_pool == "max"
     x = {k: v.numpy() for k, v in val.inputs.items()}
-    pred = est.predict(**x, sampled=True)
-    expected = predict(est.model, val, condition("all"))
+    pred = pooled.predict(**x, sampled=True)
+    expected = predict(pooled.model, val, condition("all"))
     torch.testing.assert_close(torch.from_numpy(pred.affordance), expected, atol=1e-5, rtol=0)
-    mean = predict(ContactEstimator.load(run, backend="eager", warm_up=False).model, val,
-                   condition("all"))
+    mean = predict(est.model, val, condition("all"))  # the same run, mean-pooled
     assert (expected - mean).abs().max() > 1e-3  # the header did switch the pooling
 
 

@@ -11,7 +11,7 @@ Each frame has its view coordinates (:func:`view_coordinates`: the camera's opti
 x right, y down, z forward, so the cloud is shown the right way up), every point keeps its
 affordance value beside its colour (an ``affordance`` component, shown on hover), and where
 the store has the TCP pose in the camera frame the gripper is placed in the cloud view with
-the F/T sensor below the wrist (:data:`SENSOR_OFFSET`), its wrench drawn there.
+the F/T sensor where the rig mounts it (:attr:`EpisodeReplay.ft_mount`), its wrench drawn there.
 """
 
 from __future__ import annotations
@@ -25,18 +25,16 @@ import rerun.blueprint as rrb
 from matplotlib import colormaps
 
 from store.atomic import atomic_file
+from store.contract import FT_MOUNT, Mount
 from store.modalities import REFERENCE, role
 
-__all__ = ["SENSOR_OFFSET", "EpisodeReplay", "log_affordance", "view_coordinates",
+__all__ = ["EpisodeReplay", "log_affordance", "view_coordinates",
            "write_replay"]
 
 TACTILE_GAIN = 5.0
 """Marker arrows are drawn this many times their length (displacements are a fraction of a mm)."""
 FORCE_SCALE = 0.01
 """Metres of arrow per newton in the wrench view."""
-SENSOR_OFFSET = 0.15
-"""Metres from the TCP to the F/T sensor along the tool's -z (the rig's mounting,
-docs/recording.md); the sensor's axes are the tool's."""
 _AXES = ("x", "y", "z")
 
 
@@ -55,6 +53,7 @@ class EpisodeReplay:
     tactile: np.ndarray  # (F, 2, H, W, 2) mm; NaN where missing
     metrics: dict[str, np.ndarray]  # name -> (F,), NaN where undefined
     tcp_pose: np.ndarray | None = None  # (F, 7) TCP in the camera frame (m, x y z w); NaN missing
+    ft_mount: Mount = FT_MOUNT  # the F/T sensor in the TCP frame (the store's ingest config)
 
 
 def view_coordinates(frame_id: str) -> rr.ViewCoordinates:
@@ -150,7 +149,9 @@ def _static(rec: rr.RecordingStream, replay: EpisodeReplay, tcp: bool) -> None:
     for root in ("/predicted", "/true"):
         rec.log(root, view_coordinates(role(REFERENCE).frame_id), static=True)
     if tcp:
-        rec.log("/predicted/tcp/sensor", rr.Transform3D(translation=[0.0, 0.0, -SENSOR_OFFSET]),
+        mount = replay.ft_mount
+        rec.log("/predicted/tcp/sensor", rr.Transform3D(translation=mount.translation,
+                                                        quaternion=mount.rotation),
                 view_coordinates(role("wrench").frame_id), static=True)
     else:
         rec.log("/wrench/arrows", view_coordinates(role("wrench").frame_id), static=True)

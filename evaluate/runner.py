@@ -25,6 +25,7 @@ from evaluate.timing import time_conditions
 from store import open_store, table_one
 from store.atomic import file_component, write_json_atomic, write_parquet_atomic
 from store.config import from_mapping
+from store.contract import Mount
 from store.errors import ConfigError, DataError
 from store.provenance import provenance
 from store.reader import FrameArrays, Store
@@ -149,8 +150,9 @@ def _replay_episodes(frames: FrameSet) -> list[str]:
 
 
 def _write_replays(model: UNIC, method: str, frames: FrameSet, shown: dict[str, FrameArrays],
-                   folder: Path) -> list[Path]:
-    """A replay per episode of ``shown`` (its stored frames, as read once for every method)."""
+                   folder: Path, ft_mount: Mount) -> list[Path]:
+    """A replay per episode of ``shown`` (its stored frames, as read once for every method),
+    the wrench drawn at ``ft_mount``."""
     written = []
     for episode, raw in shown.items():
         subset = frames.select(np.flatnonzero(frames.episode_id == episode))
@@ -168,7 +170,8 @@ def _write_replays(model: UNIC, method: str, frames: FrameSet, shown: dict[str, 
             episode_id=episode, method=method, time_ns=raw.time_ns, points=raw.values["points"],
             predicted=out.numpy(), truth=subset.labels.numpy(), annotation=annotation,
             wrench=wrench, tactile=tactile,
-            metrics={m.name: values[m.name] for m in METRICS if m.accuracy}, tcp_pose=tcp)
+            metrics={m.name: values[m.name] for m in METRICS if m.accuracy}, tcp_pose=tcp,
+            ft_mount=ft_mount)
         name = f"{file_component(method)}-{file_component(episode)}.rrd"  # ids may hold '/'
         written.append(write_replay(folder / name, replay))
     return written
@@ -257,7 +260,8 @@ def evaluate_runs(runs: str | Path, out: str | Path, store_path: str | Path | No
             if run.method in replay_methods and not model.head.produces_map:
                 skipped[run.method] = NO_MAP
             elif run.method in replay_methods:
-                replays += _write_replays(model, run.method, val, shown, out / "replays")
+                replays += _write_replays(model, run.method, val, shown, out / "replays",
+                                          store.ft_mount)
     if progress:
         progress(len(found), len(found), "done")
     metrics = pl.concat(tables).cast(METRICS_SCHEMA)

@@ -18,7 +18,7 @@ from typing import Any, Literal
 
 from configs import load_layered
 from store.config import to_dict
-from store.contract import NOMINAL_RATE_HZ, TACTILE_GRID
+from store.contract import FT_MOUNT, NOMINAL_RATE_HZ, TACTILE_GRID, Mount
 from store.modalities import REFERENCE, Modality, modalities, modality, roles
 from store.preprocess import CropConfig, SamplingConfig
 
@@ -28,6 +28,7 @@ __all__ = [
     "DepthConfig",
     "GelImageConfig",
     "IngestConfig",
+    "Mount",
     "SamplingConfig",
     "SplitConfig",
     "StreamSync",
@@ -202,6 +203,8 @@ class IngestConfig:
     from TF (``tf_topics``) instead of its topic; ``fields`` decodes a role from any message by
     field paths (``{"wrench": {"force": "reading.force", "torque": "reading.torque"}}``);
     ``depth`` turns depth images into clouds; ``gel`` tracks markers on raw gel images.
+    ``ft_mount`` is where the F/T sensor sits in the TCP frame (default: the recording
+    contract's, :data:`store.contract.FT_MOUNT`); the replays draw the wrench there.
     """
 
     modalities: tuple[str, ...] = field(default_factory=_default_modalities)
@@ -219,6 +222,7 @@ class IngestConfig:
     fields: dict[str, dict[str, str]] = field(default_factory=dict)
     depth: DepthConfig = field(default_factory=DepthConfig)
     gel: GelImageConfig = field(default_factory=GelImageConfig)
+    ft_mount: Mount = FT_MOUNT
 
     def __post_init__(self) -> None:
         try:
@@ -291,7 +295,7 @@ class IngestConfig:
         """
         full, default = self.resolved(), IngestConfig().resolved()
         core = ("topics", "required", "flip_wrench", "sync", "crop", "sampling")
-        extra = ("transforms", "tf_topics", "fields", "depth", "gel")
+        extra = ("transforms", "tf_topics", "fields", "depth", "gel", "ft_mount")
         return {k: full[k] for k in core} | {k: full[k] for k in extra if full[k] != default[k]}
 
 

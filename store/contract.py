@@ -11,6 +11,7 @@ share one definition; nothing else defines these constants.
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import asdict, dataclass, fields
 from typing import Literal
 
@@ -21,6 +22,7 @@ __all__ = [
     "CONTACT_KINDS",
     "CONTACT_SURFACES",
     "EPISODE_METADATA",
+    "FT_MOUNT",
     "MAX_LABEL",
     "MAX_SEED",
     "MESSAGE_ENCODING",
@@ -32,6 +34,7 @@ __all__ = [
     "TACTILE_ENCODING",
     "TACTILE_GRID",
     "EpisodeInfo",
+    "Mount",
     "check_labels",
 ]
 
@@ -52,10 +55,10 @@ EPISODE_METADATA = "unic.episode"
 """Name of the MCAP Metadata record that carries :class:`EpisodeInfo`."""
 
 ANNOTATION_SUFFIX = ".contacts.json"
+"""Sidecar annotation file of ``<stem>.mcap`` (or of a rosbag2 folder ``<stem>/``)."""
 LOG_SUFFIXES = (".mcap", ".bag")
 """File suffixes of single-file logs (MCAP, ROS 1 bag); a rosbag2 log is a folder. A log's
 stem (its name without them) names its sidecar and, by default, its episode."""
-"""Sidecar annotation file of ``<stem>.mcap`` (or of a rosbag2 folder ``<stem>/``)."""
 
 ANNOTATION_FORMAT = "unic.contact-annotation/1"
 
@@ -73,6 +76,30 @@ MAX_SEED = 2**63 - 1
 """Largest episode seed (the store's ``seed`` column is int64; seeds are >= 0)."""
 MAX_LABEL = 256
 """Longest text field of the episode metadata (id, object name), in characters."""
+
+
+@dataclass(frozen=True)
+class Mount:
+    """Where a sensor sits on the tool: its origin in the TCP frame (m) and the rotation of its
+    axes into the TCP's (quaternion x, y, z, w)."""
+
+    translation: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    rotation: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 1.0)
+
+    def __post_init__(self) -> None:
+        if len(self.translation) != 3 or not all(map(math.isfinite, self.translation)):
+            raise ValueError(f"translation {list(self.translation)} is not 3 finite metres")
+        norm = math.sqrt(sum(q * q for q in self.rotation)) if len(self.rotation) == 4 else 0
+        if not abs(norm - 1.0) <= 1e-3:  # NaN too
+            raise ValueError(f"rotation {list(self.rotation)} is not a unit quaternion "
+                             "(x, y, z, w)")
+
+
+FT_MOUNT = Mount(translation=(0.0, 0.0, -0.15))
+"""The recording contract's F/T sensor: on the wrist, 0.15 m behind the TCP along the tool's
+-z, axes as the TCP's (docs/recording.md). The simulated rig mounts it there; a real rig gives
+its own in the ingest config (``ft_mount``), the store keeps it, and the replays draw the
+wrench there. The model does not read it: the wrench stays in the sensor's frame."""
 
 
 def _check_one_of(name: str, value: object, allowed: tuple[str, ...]) -> None:

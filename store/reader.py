@@ -17,8 +17,10 @@ import polars as pl
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from store.config import from_mapping
+from store.contract import FT_MOUNT, Mount
 from store.digests import FILES_KEY, Damage, check_version
-from store.errors import DataError
+from store.errors import ConfigError, DataError
 from store.meta import META, layout, read_meta
 from store.schema import SUBSETS
 from store.tables import Layout
@@ -96,6 +98,18 @@ class Store:
         """Per-channel mean and std of each modality over the train split's frames."""
         return {name: {k: self.meta["normalization"][name][k] for k in ("mean", "std")}
                 for name in self.shapes}
+
+    @property
+    def ft_mount(self) -> Mount:
+        """Where the rig's F/T sensor sits in the TCP frame: its ingest config's ``ft_mount``
+        (a store ingested before that key existed has the recording contract's)."""
+        found = self.meta.get("ingest", {}).get("config", {}).get("ft_mount")
+        if found is None:
+            return FT_MOUNT
+        try:
+            return from_mapping(Mount, found, str(self.path / META))
+        except ConfigError as exc:
+            raise DataError(str(exc)) from None
 
     def select_episodes(self, split: str | None = None, object_set: str | None = None,
                         subset: str | None = None,

@@ -14,9 +14,11 @@ import pytest
 import rerun as rr
 from rerun.chunk import RrdReader
 
+from evaluate.replay import EpisodeReplay, write_replay
 from evaluate.runner import NO_MAP, _complete_frame, evaluate_runs, find_runs
 from reports import load_results, render_report
 from store import open_store
+from store.contract import FT_MOUNT, Mount
 from store.errors import ConfigError, DataError
 from tests.conftest import DEBUG_SEEDS as SEEDS
 from unic.checkpoint import build_model, read_checkpoint
@@ -143,6 +145,36 @@ def test_replays_read_back_with_the_predicted_and_true_maps(results, tiny_store)
         verified = subprocess.run([str(Path(sys.executable).with_name("rerun")), "rrd", "verify",
                                    str(path)], capture_output=True, text=True, timeout=120)
         assert verified.returncode == 0 and "without error" in verified.stderr + verified.stdout
+
+
+def _sensor_placement(path: Path) -> dict[str, list[float]]:
+    """The F/T sensor's static transform in a replay: translation and quaternion, as logged."""
+    for chunk in RrdReader(path).stream():
+        if chunk.entity_path == "/predicted/tcp/sensor":
+            batch = chunk.to_record_batch()
+            return {n.split(":")[1]: batch.column(n).to_pylist()[0][0]
+                    for n in batch.schema.names if n.startswith("Transform3D:")}
+    raise AssertionError(f"{path}: no sensor frame")
+
+
+def test_replays_draw_the_wrench_where_the_stores_rig_mounts_its_sensor(results, tiny_store,
+                                                                        tmp_path):
+    store = open_store(tiny_store)
+    assert store.ft_mount == FT_MOUNT  # the simulated rig's
+    path = sorted((results / "replays").glob("unic-*.rrd"))[0]
+    placed = _sensor_placement(path)
+    np.testing.assert_allclose(placed["translation"], FT_MOUNT.translation, atol=1e-7)
+    np.testing.assert_allclose(placed["quaternion"], FT_MOUNT.rotation, atol=1e-7)
+    # another rig's mount: 12 cm behind the TCP, turned a quarter about the tool's z
+    mount = Mount((0.0, 0.01, -0.12), (0.0, 0.0, np.sqrt(0.5), np.sqrt(0.5)))
+    f = store.frames(episodes=[path.stem.removeprefix("unic-")])
+    zeros = np.zeros(f.values["points"].shape[:2], np.float32)
+    replay = EpisodeReplay("ep", "unic", f.time_ns, f.values["points"], zeros, zeros,
+                           [np.zeros((0, 3))] * len(f), f.values["wrench"], f.values["tactile"],
+                           {}, tcp_pose=f.values["tcp_pose"], ft_mount=mount)
+    placed = _sensor_placement(write_replay(tmp_path / "other-rig.rrd", replay))
+    np.testing.assert_allclose(placed["translation"], mount.translation, atol=1e-7)
+    np.testing.assert_allclose(placed["quaternion"], mount.rotation, atol=1e-7)
 
 
 def test_a_method_without_a_map_has_no_replay_and_says_why(results):

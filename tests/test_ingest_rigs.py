@@ -19,6 +19,8 @@ from ingest.markers import track
 from record.sim.config import GelImageParams
 from record.sim.gelimage import GelCamera
 from store import open_store
+from store.contract import FT_MOUNT
+from store.errors import ConfigError
 from tests.lab_logs import PERIOD, T0, LabLog, annotate, contact_streams
 
 TF = "tf2_msgs/msg/TFMessage"
@@ -259,6 +261,23 @@ def test_a_vendor_ft_message_at_500_hz_is_averaged_over_the_camera_period(tmp_pa
                         sync={"streams": {"wrench": {"policy": "mean"}}})
     assert len(report.warnings) == 1 and "/netft/raw (wrench) runs at 500.0 Hz, configured " \
         "10 Hz" in report.warnings[0], report.warnings
+
+
+def test_a_rigs_ft_mount_is_kept_with_its_store_and_a_store_of_another_mount_refuses_it(
+        tmp_path: Path):
+    log = LabLog()
+    contact_streams(log, 4, np.random.default_rng(5))
+    annotate(log.write(tmp_path / "logs" / "ep-001", "rosbag2"), "ep-001")
+    s = np.sqrt(0.5)  # a sensor turned 90 degrees about the tool's z, 12 cm behind the TCP
+    mount = {"translation": [0.0, 0.01, -0.12], "rotation": [0.0, 0.0, s, s]}
+    report, _ = _ingest([tmp_path / "logs"], tmp_path / "store", ft_mount=mount)
+    assert report.ok, report.failed
+    kept = open_store(tmp_path / "store").ft_mount
+    assert kept.translation == (0.0, 0.01, -0.12) and kept.rotation == pytest.approx((0, 0, s, s))
+    report, _ = _ingest([tmp_path / "logs"], tmp_path / "default")
+    assert open_store(tmp_path / "default").ft_mount == FT_MOUNT  # the contract's, by default
+    with pytest.raises(ConfigError, match=r"another 'ft_mount' config"):
+        _ingest([tmp_path / "logs"], tmp_path / "store")  # the default mount: another rig
 
 
 def test_a_30_hz_camera_takes_slower_streams_by_hold_and_linear(tmp_path: Path):

@@ -62,7 +62,7 @@ def wrench_at(ep, t: float) -> tuple[np.ndarray, np.ndarray]:
 def sensor_frame(ep, t: float) -> tuple[np.ndarray, np.ndarray]:
     st = ep.scenario.state(t)
     g_rot, g_pos = ep.scenario.tool_frame(st.rot, st.pos)
-    return g_rot, g_pos + g_rot @ np.array([0.0, 0.0, -Gripper.sensor_offset])
+    return Gripper.sensor_pose(g_rot, g_pos)
 
 
 def gravity_wrench(ep, t: float) -> tuple[np.ndarray, np.ndarray]:

@@ -11,6 +11,7 @@ from __future__ import annotations
 import functools
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from record.sim.geometry import (
     Body,
@@ -21,11 +22,15 @@ from record.sim.geometry import (
     regular_polygon,
     sphere,
 )
+from store.contract import FT_MOUNT
 
 __all__ = ["ENVIRONMENT", "GRASPED", "Gripper", "environment_object", "grasped_object"]
 
 _TRIANGLE = np.array([[0.0, 0.026], [-0.0225, -0.013], [0.0225, -0.013]])
 _WEDGE = np.array([[-0.025, -0.0175], [0.025, -0.0175], [-0.025, 0.0175]])
+
+_MOUNT_ROT = Rotation.from_quat(FT_MOUNT.rotation).as_matrix()
+_MOUNT_POS = np.array(FT_MOUNT.translation)
 
 # name -> (object set, density kg/m^3, parts builder)
 GRASPED = {
@@ -53,6 +58,9 @@ GRASPED = {
     "knob": ("unseen", 1000, lambda: [cylinder(0.013, 0.08, (0, 0, 0.04)),
                                        sphere(0.024, (0, 0, -0.012))]),
 }
+
+_MOUNT_ROT = Rotation.from_quat(FT_MOUNT.rotation).as_matrix()
+_MOUNT_POS = np.array(FT_MOUNT.translation)
 
 # name -> (object set, role, parts builder); role "fixed" objects can be pressed against,
 # "movable" ones are the middle link of a chain.
@@ -87,14 +95,19 @@ class Gripper:
 
     G: origin at the TCP (midway between the pad centres), z along the approach (from the wrist
     to the fingertips), y the closing axis (left finger at +y). The force-torque sensor sits on
-    the wrist at ``sensor_offset`` along -z, axes aligned with G.
+    the wrist where the recording contract mounts it (``store.contract.FT_MOUNT``).
     """
 
     pad_size = (0.0186, 0.0143)  # (x, z) extent of the gel, metres
     finger_thickness = 0.008
-    sensor_offset = 0.15
     mass = 0.55  # kg below the sensor: gripper body and fingers
     com = np.array([0.0, 0.0, -0.085])
+
+    @staticmethod
+    def sensor_pose(g_rot: np.ndarray, g_pos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The F/T sensor's axes (3, 3: sensor to world) and origin (3,) for the tool frame at
+        ``g_rot`` (G to world) and ``g_pos``."""
+        return g_rot @ _MOUNT_ROT, g_pos + g_rot @ _MOUNT_POS
 
     @staticmethod
     @functools.lru_cache(maxsize=8)  # rebuilt per frame otherwise: hulls are not free

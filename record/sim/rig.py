@@ -273,10 +273,10 @@ class SensorModel:
             return pose_stamped(stamp, frame, cam_rot.T @ (g_pos - eye), quat)
         obj_com = st.rot @ scen.obj.com + st.pos
         if role == "wrench":
-            sensor_pos = g_pos + g_rot @ np.array([0.0, 0.0, -Gripper.sensor_offset])
+            sensor_rot, sensor_pos = Gripper.sensor_pose(g_rot, g_pos)
             force, torque = sensor_wrench(
                 st.points, st.forces, st.twist, np.array([scen.obj.mass, Gripper.mass]),
-                np.stack([obj_com, g_pos + g_rot @ Gripper.com]), sensor_pos, g_rot)
+                np.stack([obj_com, g_pos + g_rot @ Gripper.com]), sensor_pos, sensor_rot)
             force = force + self.force_bias + self.force_drift(t) + self.rng.normal(
                 0, ph.force_noise, 3)
             torque = torque + self.torque_bias + self.torque_drift(t) + self.rng.normal(

@@ -28,8 +28,7 @@ from store.atomic import atomic_file
 from store.contract import FT_MOUNT, Mount
 from store.modalities import REFERENCE, role
 
-__all__ = ["EpisodeReplay", "log_affordance", "view_coordinates",
-           "write_replay"]
+__all__ = ["EpisodeReplay", "log_affordance", "view_coordinates", "write_replay"]
 
 TACTILE_GAIN = 5.0
 """Marker arrows are drawn this many times their length (displacements are a fraction of a mm)."""

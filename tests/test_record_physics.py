@@ -17,7 +17,7 @@ from record.sim.rig import (
     CameraPath,
     EpisodeSpec,
     SensorModel,
-    _build,
+    build_world,
     plan_episodes,
     simulate_episode,
 )
@@ -341,7 +341,7 @@ def test_a_camera_placed_behind_the_arm_is_placed_again(episode):
     cfg = load_rig_config("paper")
     spec = next(s for s in plan_episodes(cfg, 0) if s.episode_id == episode)
     duration = spec.frames / cfg.timing.rate_hz
-    scen, rng = _build(spec, cfg, duration)
+    scen, rng = build_world(spec, cfg, duration)
     first = CameraPath.__new__(CameraPath)
     first._draw(scen, cfg, spec.moving_camera, rng)
     assert not first._sees_contact(scen, 0.0)
@@ -361,7 +361,7 @@ def test_tripod_stations_hold_one_placement_for_a_run_of_episodes():
     assert stations[0] != stations[-1]
     eyes = []
     for spec in (seen[0], seen[1], seen[-1]):
-        scen, rng = _build(spec, cfg, spec.frames / cfg.timing.rate_hz)
+        scen, rng = build_world(spec, cfg, spec.frames / cfg.timing.rate_hz)
         camera = CameraPath(scen, cfg, False, rng, 1.0, spec.station_seed)
         eyes.append(camera.pose(0.0)[1])
     np.testing.assert_allclose(eyes[0], eyes[1])  # the same tripod for the run ...
@@ -377,7 +377,7 @@ def test_a_run_of_episodes_shares_one_grasp_of_one_object():
     assert all(len({(s.object, s.grasp_seed) for s in run}) == 1 for run in runs)
     assert len({run[0].grasp_seed for run in runs}) == 3
     assert len({run[0].object for run in runs}) == 3  # the runs take the objects round-robin
-    scens = [_build(s, cfg, s.frames / cfg.timing.rate_hz)[0] for s in seen[:5]]
+    scens = [build_world(s, cfg, s.frames / cfg.timing.rate_hz)[0] for s in seen[:5]]
     grasps = [sc.grasp for sc in scens]
     for other in grasps[1:4]:  # the same in-hand pose and grip for the run ...
         np.testing.assert_array_equal(other.rot, grasps[0].rot)
@@ -402,7 +402,7 @@ def test_a_placement_looks_near_the_contact_or_at_the_workspace_centre():
     spec = next(s for s in plan_episodes(base, seed=3) if s.scenario == "table")
     for aim_at_workspace in (False, True):
         cfg = merge(base, {"camera": {"aim_at_workspace": aim_at_workspace}})
-        scen, rng = _build(spec, cfg, spec.frames / cfg.timing.rate_hz)
+        scen, rng = build_world(spec, cfg, spec.frames / cfg.timing.rate_hz)
         centre = WORKSPACE_CENTRE if aim_at_workspace else scen.target
         camera = CameraPath(scen, cfg, False, rng, 1.0)
         offset = camera.target - centre

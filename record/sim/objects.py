@@ -59,9 +59,6 @@ GRASPED = {
                                        sphere(0.024, (0, 0, -0.012))]),
 }
 
-_MOUNT_ROT = Rotation.from_quat(FT_MOUNT.rotation).as_matrix()
-_MOUNT_POS = np.array(FT_MOUNT.translation)
-
 # name -> (object set, role, parts builder); role "fixed" objects can be pressed against,
 # "movable" ones are the middle link of a chain.
 ENVIRONMENT = {

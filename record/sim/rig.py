@@ -31,7 +31,7 @@ if TYPE_CHECKING:
     from record.sim.gelimage import GelCamera
 
 __all__ = ["BUILD_ATTEMPTS", "GEL_IMAGE_STREAMS", "CameraPath", "Episode", "EpisodeSpec",
-           "Message", "SensorModel", "plan_episodes", "simulate_episode"]
+           "Message", "SensorModel", "build_world", "plan_episodes", "simulate_episode"]
 
 EPOCH_NS = 1_767_225_600 * 1_000_000_000  # 2026-01-01T00:00:00Z: recordings start here
 BASE_ORIGIN = np.array([-0.45, 0.0, 0.0])
@@ -352,7 +352,7 @@ def _gel_cameras(cfg: RigConfig, rng: np.random.Generator) -> dict[str, GelCamer
     return {pad: GelCamera(cfg.gel_images, spacing, rng) for pad in ("left", "right")}
 
 
-def _build(spec: EpisodeSpec, cfg: RigConfig,
+def build_world(spec: EpisodeSpec, cfg: RigConfig,
            duration: float) -> tuple[Scenario, np.random.Generator]:
     """The episode's world and the generator that goes on to drive its sensors.
 
@@ -378,7 +378,7 @@ def simulate_episode(spec: EpisodeSpec, cfg: RigConfig) -> Episode:
     timing = cfg.timing
     period = 1.0 / timing.rate_hz
     duration = spec.frames * period
-    scen, rng = _build(spec, cfg, duration)
+    scen, rng = build_world(spec, cfg, duration)
     camera = CameraPath(scen, cfg, spec.moving_camera, rng, duration, spec.station_seed)
     sensors = SensorModel(scen, cfg, camera, rng, duration)
     start = EPOCH_NS + spec.index * 60_000_000_000 + int(rng.integers(0, 10**9))

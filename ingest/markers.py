@@ -5,10 +5,11 @@ pictures instead (``sensor_msgs/Image`` rgb8 / bgr8 / mono8, or ``CompressedImag
 with OpenCV:
 
 1. **Detect** the dark markers of a frame: the gel is lit and textured, the markers are dark
-   dots; the local background (a Gaussian blur several markers wide) minus the image leaves
-   the dots, Otsu's threshold separates them, and each connected blob of a plausible size
-   gives a marker at its intensity-weighted centroid (sub-pixel); a blob cut by the image
-   border is passed over (its centroid would be pulled inwards).
+   dots; the local background (a Gaussian blur several markers wide, computed on a shrunk
+   picture) minus the image leaves the dots, Otsu's threshold separates them, and each
+   connected blob of a plausible size gives a marker at its intensity-weighted centroid
+   (sub-pixel); a blob cut by the image border is passed over (its centroid would be pulled
+   inwards).
 2. **Order** the reference frame's markers (the first frame of the episode, taken as the
    unloaded gel) into the H x W grid: a regular grid (origin and two pitch vectors) is fitted
    to the detections and every grid node takes the nearest detection within half a pitch.
@@ -61,26 +62,38 @@ def gray(msg: Any) -> np.ndarray:
 def detect(image: np.ndarray, marker_px: float) -> np.ndarray:
     """Centroids (N, 2) px (x, y) of the dark markers of a grey image."""
     img = image.astype(np.float32)
-    background = cv2.GaussianBlur(img, (0, 0), 2.5 * marker_px)
+    background = _background(img, 2.5 * marker_px)
     dots = np.clip(background - img, 0, None)  # (H, W), dark markers positive
     scaled = cv2.normalize(dots, None, 0, 255, cv2.NORM_MINMAX).astype(np.uint8)
     _, mask = cv2.threshold(scaled, 0, 255, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
     count, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
     area = np.pi * (marker_px / 2) ** 2
     h, w = image.shape
-    centres = []
-    for k in range(1, count):
-        x, y, bw, bh, size = stats[k]
-        if not 0.25 * area <= size <= 4.0 * area:
-            continue
-        if x == 0 or y == 0 or x + bw == w or y + bh == h:  # cut by the border: centroid off
-            continue
-        own = labels[y:y + bh, x:x + bw] == k
-        weight = np.where(own, dots[y:y + bh, x:x + bw], 0.0)
-        ys, xs = np.mgrid[y:y + bh, x:x + bw]
-        total = weight.sum()
-        centres.append((float((xs * weight).sum() / total), float((ys * weight).sum() / total)))
-    return np.array(centres, np.float64).reshape(-1, 2)
+    x, y, bw, bh, size = stats.T
+    keep = ((0.25 * area <= size) & (size <= 4.0 * area)
+            & (x > 0) & (y > 0) & (x + bw < w) & (y + bh < h))  # one cut by the border: off
+    keep[0] = False  # label 0 is the background
+    # each blob's intensity-weighted centroid, every blob at once: sums per label over the
+    # blobs' pixels
+    ys, xs = np.nonzero(labels)
+    flat, weight = labels[ys, xs], dots[ys, xs].astype(np.float64)
+    total, sx, sy = (np.bincount(flat, weight * v, count) for v in (1.0, xs, ys))
+    return np.stack([sx[keep] / total[keep], sy[keep] / total[keep]], 1)
+
+
+def _background(img: np.ndarray, sigma: float) -> np.ndarray:
+    """The lit gel without its markers: a Gaussian blur of ``sigma`` px. It is computed on the
+    picture shrunk by area averaging (by up to 4, keeping sigma at least 3.75 shrunk pixels)
+    and enlarged back: what such a blur keeps varies over tens of pixels, far slower than the
+    shrunk picture can hold, and the blur is some ten times cheaper."""
+    shrink = int(np.clip(sigma // 3.75, 1, 4))
+    if shrink == 1:
+        return cv2.GaussianBlur(img, (0, 0), sigma)
+    h, w = img.shape
+    small = cv2.resize(img, (max(w // shrink, 1), max(h // shrink, 1)),
+                       interpolation=cv2.INTER_AREA)
+    blurred = cv2.GaussianBlur(small, (0, 0), sigma * small.shape[1] / w)
+    return cv2.resize(blurred, (w, h), interpolation=cv2.INTER_LINEAR)
 
 
 def order_grid(points: np.ndarray, grid: tuple[int, int]) -> np.ndarray:

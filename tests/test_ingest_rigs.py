@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from ingest import ingest, load_ingest_config
-from ingest.markers import track
+from ingest.markers import _background, track
 from record.sim.config import GelImageParams
 from record.sim.gelimage import GelCamera
 from store import open_store
@@ -150,6 +150,18 @@ def test_the_tracker_follows_the_rigs_true_field_to_a_fifth_of_a_pixel(gel_episo
     rms = float(np.sqrt(np.mean(px**2)))
     assert rms < 0.2, f"marker tracking RMS {rms:.3f} px"
     assert np.abs(px).max() < 1.0  # no marker swapped with a neighbour (one pitch: 36 px)
+
+
+def test_the_trackers_background_from_a_shrunk_picture_is_the_full_blurs(gel_episode):
+    rgb = gel_episode["left"][0][0]  # the unloaded gel, 320 x 240
+    picture = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY).astype(np.float32)
+    full = cv2.GaussianBlur(picture, (0, 0), 15.0)  # 2.5 markers of 6 px
+    shrunk = _background(picture, 15.0)
+    dots = np.clip(full - picture, 0, None)
+    assert dots.max() > 50  # real markers, some 50 grey levels or more below the lit gel
+    assert np.abs(shrunk - full).max() < 2.0 and np.abs(shrunk - full).mean() < 0.3
+    np.testing.assert_array_equal(_background(picture, 3.0), cv2.GaussianBlur(
+        picture, (0, 0), 3.0))  # too narrow a blur to shrink for: the full one
 
 
 def test_markers_out_of_view_are_reported_lost_not_invented():

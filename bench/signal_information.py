@@ -1,6 +1,7 @@
 """How much contact-location information does each modality carry? On any store, real or sim.
 
-    python -m bench.signal_information STORE [--epochs 80] [--seed 0] [--json out.json]
+    python -m bench.signal_information STORE [--epochs 80] [--seed 0] [--dropout P]
+        [--json out.json]
 
 For the contact frames of a store, a small network regresses the contact point (the centroid
 of the frame's annotated contact points) from each subset of the modalities, trained on the
@@ -21,7 +22,13 @@ Networks: an MLP (2 x 256, ReLU) on the standardised flat modalities (rotation, 
 with the cloud, a PointNet (shared MLP 3-64-128, max pool) on its first 128 points (the store
 keeps them in farthest-point order, so they cover the cloud) joins it, and with the gels a
 small CNN (two 3 x 3 convolutions of 32 channels over the marker grid). AdamW, seeded,
-stopped early on a fifth of the training episodes set aside. Not a test: nothing is asserted.
+stopped early on a fifth of the training episodes set aside.
+
+With ``--dropout P`` every subset of two or more modalities is trained with each of them
+dropped, per frame and independently, with probability P: its standardised input is set to
+zero, its training mean (a zero-padded missing modality). The network then has to use each
+modality without the others, as masked fusion makes UNIC do, and cannot lean on one
+modality's per-episode fingerprint alone. Not a test: nothing is asserted.
 """
 
 from __future__ import annotations
@@ -132,9 +139,11 @@ def _flat(frames: FrameArrays, names: Sequence[str], rows: np.ndarray) -> np.nda
 
 
 def fit(frames: FrameArrays, names: Sequence[str], task: Task, train: np.ndarray,
-        held_out: dict[str, np.ndarray], epochs: int, seed: int) -> dict[str, float]:
+        held_out: dict[str, np.ndarray], epochs: int, seed: int,
+        dropout: float = 0.0) -> dict[str, float]:
     """Train on ``train`` (indices into ``task.rows``) and return the mean error, mm, on the
-    training frames and on each held-out set.
+    training frames and on each held-out set; ``dropout`` as the module says, for a subset of
+    two or more modalities.
 
     A fifth of the training episodes is set aside to stop early: the network of the epoch
     with the lowest error there is the one scored (a diagnostic should measure what
@@ -180,13 +189,14 @@ def fit(frames: FrameArrays, names: Sequence[str], task: Task, train: np.ndarray
         model.train()
         return float(np.linalg.norm(pred - task.target[idx], axis=1).mean() * 1000)
 
+    drop = _Dropout(frames, names, dropout if len(names) > 1 else 0.0, gen)
     best, best_state = np.inf, copy.deepcopy(model.state_dict())
     for _ in range(epochs):
         order = torch.from_numpy(train)[torch.randperm(len(train), generator=gen)]
         for i in range(0, len(order), batch):
             idx = order[i:i + batch]
-            loss = (model(x[idx], None if cloud is None else cloud[idx],
-                          None if tactile is None else tactile[idx]) - y[idx]
+            loss = (model(*drop(x[idx], None if cloud is None else cloud[idx],
+                                None if tactile is None else tactile[idx])) - y[idx]
                     ).square().sum(1).mean()
             opt.zero_grad()
             loss.backward()
@@ -196,6 +206,33 @@ def fit(frames: FrameArrays, names: Sequence[str], task: Task, train: np.ndarray
             best, best_state = score, copy.deepcopy(model.state_dict())
     model.load_state_dict(best_state)
     return {"train": error(train), **{k: error(v) for k, v in held_out.items()}}
+
+
+class _Dropout:
+    """Zeroes each modality of a training batch per frame with probability ``p`` (the inputs
+    are standardised, so zero is the training mean)."""
+
+    def __init__(self, frames: FrameArrays, names: Sequence[str], p: float,
+                 gen: torch.Generator) -> None:
+        self.p, self.gen, self.names = p, gen, list(names)
+        flat = [n for n in names if n not in ("points", "tactile")]  # as _flat lays them out
+        ends = np.cumsum([0, *(int(np.prod(frames.values[n].shape[1:])) for n in flat)])
+        self.columns = {n: slice(int(ends[i]), int(ends[i + 1])) for i, n in enumerate(flat)}
+
+    def __call__(self, flat: torch.Tensor, cloud: torch.Tensor | None,
+                 tactile: torch.Tensor | None) -> tuple:
+        if not self.p:
+            return flat, cloud, tactile
+        kept = {n: (torch.rand(len(flat), generator=self.gen) >= self.p).float()
+                for n in self.names}
+        flat = flat.clone()
+        for n, cols in self.columns.items():
+            flat[:, cols] *= kept[n][:, None]
+        if cloud is not None:
+            cloud = cloud * kept["points"][:, None, None]
+        if tactile is not None:
+            tactile = tactile * kept["tactile"][:, None, None, None, None]
+        return flat, cloud, tactile
 
 
 def between_share(frames: FrameArrays, name: str) -> float:
@@ -224,7 +261,7 @@ def splits(store: Store, frames: FrameArrays, rows: np.ndarray) -> tuple[np.ndar
     return train, held
 
 
-def information(store: Store, epochs: int, seed: int) -> dict:
+def information(store: Store, epochs: int, seed: int, dropout: float = 0.0) -> dict:
     """Every row of the diagnostic as a JSON-ready mapping."""
     frames = store.frames()
     available = [n for n in ("points", "rotation", "wrench", "tactile") if n in frames.values]
@@ -238,7 +275,7 @@ def information(store: Store, epochs: int, seed: int) -> dict:
         # only frames where every modality of the subset is present
         keep = np.logical_and.reduce([complete[n] for n in names])
         errors = fit(frames, names, task, train[keep[train]],
-                     {k: v[keep[v]] for k, v in held.items()}, epochs, seed)
+                     {k: v[keep[v]] for k, v in held.items()}, epochs, seed, dropout)
         rows.append({"target": f"{task.name} ({task.frame} frame)", "inputs": list(names),
                      **{f"{k}_mm": v for k, v in errors.items()}})
     rows.append(_constant(task, train, held))
@@ -250,6 +287,7 @@ def information(store: Store, epochs: int, seed: int) -> dict:
                      **{f"{k}_mm": v for k, v in errors.items()}})
         rows.append(_constant(tcp, t_train, t_held))
     return {"store": str(store.path), "version": store.version, "epochs": epochs, "seed": seed,
+            "dropout": dropout,
             "frames": {"contact": len(task.rows), "train": len(train),
                        **{f"held_out_{k}": len(v) for k, v in held.items()}},
             "target_frame": task.frame, "rows": rows,
@@ -281,13 +319,18 @@ def main() -> None:
     p.add_argument("store", type=Path)
     p.add_argument("--epochs", type=int, default=80)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--dropout", type=float, default=0.0,
+                   help="drop each modality of a multi-modality subset with this probability "
+                        "per training frame (default 0: never)")
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--json", type=Path, help="also write the figures here")
     args = p.parse_args()
     torch.set_num_threads(args.threads)
     print(machine())
     tic = time.perf_counter()
-    info = information(open_store(args.store), args.epochs, args.seed)
+    if not 0.0 <= args.dropout < 1.0:
+        p.error(f"--dropout must lie in [0, 1), got {args.dropout}")
+    info = information(open_store(args.store), args.epochs, args.seed, args.dropout)
     info["machine"], info["seconds"] = machine(), time.perf_counter() - tic
     print(f"{info['store']} (version {info['version']}), {info['frames']}")
     print(format_table(info))

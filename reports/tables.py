@@ -317,11 +317,13 @@ def signal_table(results: Results) -> Table:
         Cell.missing() if r[k] is None or r[k] != r[k] else Cell.value(r[k], None, 1)
         for k in ("train_mm", "seen_mm", "unseen_mm"))) for r in info["rows"])
     share = ", ".join(f"{k} {v:.2f}" for k, v in info.get("between_episode_share", {}).items())
+    dropout = (f", each modality of a multi-modality subset dropped with probability "
+               f"{info['dropout']:g} in training" if info.get("dropout") else "")
     return Table(key="signal", title="Contact-location information per modality "
                  "(bench.signal_information)",
                  caption=f"A small network regresses the contact point from each input subset, "
                  f"trained on the store's train split, scored on held-out episodes "
                  f"({info.get('target_frame', '?')} frame, {info.get('epochs', '?')} epochs, "
-                 f"seed {info.get('seed', '?')}). Share of each modality's variance between "
-                 f"episodes: {share}.", stub="Target: inputs",
+                 f"seed {info.get('seed', '?')}{dropout}). Share of each modality's variance "
+                 f"between episodes: {share}.", stub="Target: inputs",
                  header=(tuple(Span(t) for t in labels),), columns=labels, rows=rows)

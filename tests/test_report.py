@@ -282,7 +282,7 @@ def test_learning_curves_and_signal_information_render_when_present(folder: Path
             for split in ("train", "val")]
     pl.DataFrame(rows).write_parquet(rich / "curves.parquet")
     (rich / "signal_information.json").write_text(json.dumps({
-        "epochs": 5, "seed": 0, "target_frame": "gripper",
+        "epochs": 5, "seed": 0, "target_frame": "gripper", "dropout": 0.25,
         "between_episode_share": {"wrench": 0.5},
         "rows": [{"target": "contact point (gripper frame)", "inputs": ["wrench", "tactile"],
                   "train_mm": 10.0, "seen_mm": 20.5, "unseen_mm": 22.25}]}))
@@ -293,6 +293,7 @@ def test_learning_curves_and_signal_information_render_when_present(folder: Path
     assert [r.label for r in curves.rows][:2] == ["UNIC (train)", "UNIC (validation)"]
     assert [c.mean for c in curves.rows[1].cells] == [33.0, 31.0]  # mean over seeds
     assert by_key["signal"].rows[0].label == "contact point (gripper frame): wrench + tactile"
+    assert "dropped with probability 0.25 in training" in by_key["signal"].caption
     assert any(f.filename == "learning_curves.png" and f.png.startswith(b"\x89PNG")
                for f in report.figures)
     (rich / "signal_information.json").write_text("{}")

@@ -132,10 +132,16 @@ class Regressor(nn.Module):
         return self.mlp(torch.cat(parts, 1))
 
 
-def _flat(frames: FrameArrays, names: Sequence[str], rows: np.ndarray) -> np.ndarray:
-    parts = [frames.values[n][rows].reshape(len(rows), -1) for n in names
-             if n not in ("points", "tactile")]
-    return np.concatenate(parts, 1) if parts else np.zeros((len(rows), 0), np.float32)
+def _flat(frames: FrameArrays, names: Sequence[str], rows: np.ndarray
+          ) -> tuple[np.ndarray, dict[str, slice]]:
+    """The flat modalities of ``names`` side by side (F, D), and each one's columns."""
+    parts = {n: frames.values[n][rows].reshape(len(rows), -1) for n in names
+             if n not in ("points", "tactile")}
+    ends = np.cumsum([0, *(v.shape[1] for v in parts.values())])
+    columns = {n: slice(int(ends[i]), int(ends[i + 1])) for i, n in enumerate(parts)}
+    flat = (np.concatenate(list(parts.values()), 1) if parts
+            else np.zeros((len(rows), 0), np.float32))
+    return flat, columns
 
 
 def fit(frames: FrameArrays, names: Sequence[str], task: Task, train: np.ndarray,
@@ -155,7 +161,8 @@ def fit(frames: FrameArrays, names: Sequence[str], task: Task, train: np.ndarray
     inner = set(np.random.default_rng(seed).permutation(episodes)[: max(len(episodes) // 5, 1)])
     is_inner = np.array([e in inner for e in frames.episode_id[rows[train]]])
     train, stop = train[~is_inner], train[is_inner]
-    x = _flat(frames, names, rows).astype(np.float32)
+    x, columns = _flat(frames, names, rows)
+    x = x.astype(np.float32)
     mean, std = x[train].mean(0), x[train].std(0) + 1e-6
     x = torch.from_numpy((x - mean) / std)
     tactile = None
@@ -189,7 +196,7 @@ def fit(frames: FrameArrays, names: Sequence[str], task: Task, train: np.ndarray
         model.train()
         return float(np.linalg.norm(pred - task.target[idx], axis=1).mean() * 1000)
 
-    drop = _Dropout(frames, names, dropout if len(names) > 1 else 0.0, gen)
+    drop = _Dropout(names, columns, dropout if len(names) > 1 else 0.0, gen)
     best, best_state = np.inf, copy.deepcopy(model.state_dict())
     for _ in range(epochs):
         order = torch.from_numpy(train)[torch.randperm(len(train), generator=gen)]
@@ -212,12 +219,9 @@ class _Dropout:
     """Zeroes each modality of a training batch per frame with probability ``p`` (the inputs
     are standardised, so zero is the training mean)."""
 
-    def __init__(self, frames: FrameArrays, names: Sequence[str], p: float,
+    def __init__(self, names: Sequence[str], columns: dict[str, slice], p: float,
                  gen: torch.Generator) -> None:
-        self.p, self.gen, self.names = p, gen, list(names)
-        flat = [n for n in names if n not in ("points", "tactile")]  # as _flat lays them out
-        ends = np.cumsum([0, *(int(np.prod(frames.values[n].shape[1:])) for n in flat)])
-        self.columns = {n: slice(int(ends[i]), int(ends[i + 1])) for i, n in enumerate(flat)}
+        self.p, self.gen, self.names, self.columns = p, gen, list(names), columns
 
     def __call__(self, flat: torch.Tensor, cloud: torch.Tensor | None,
                  tactile: torch.Tensor | None) -> tuple:

@@ -298,6 +298,15 @@ class IngestConfig:
         extra = ("transforms", "tf_topics", "fields", "depth", "gel", "ft_mount")
         return {k: full[k] for k in core} | {k: full[k] for k in extra if full[k] != default[k]}
 
+    def content_differences(self, stored: dict[str, Any]) -> list[tuple[str, Any, Any]]:
+        """Each key where a store's content part ``stored`` and :meth:`content` differ, with
+        the store's value and this config's; a key that either leaves out is at its default
+        (:meth:`content` leaves the real rigs' keys out there)."""
+        wanted, default = self.content(), IngestConfig().resolved()
+        values = ((k, stored.get(k, default.get(k)), wanted.get(k, default.get(k)))
+                  for k in dict.fromkeys([*wanted, *stored]))
+        return [(k, theirs, mine) for k, theirs, mine in values if theirs != mine]
+
 
 def load_ingest_config(path: str | Path | None = None,
                        overrides: dict[str, Any] | None = None) -> IngestConfig:

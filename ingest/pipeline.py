@@ -163,13 +163,11 @@ def _check_config(previous: Store, config: IngestConfig) -> None:
         raise ConfigError(f"{previous.path}: store holds the modalities {held}, the config "
                           f"asks for {list(config.modalities)}; set 'modalities' to the "
                           "store's or ingest into a new store")
-    stored, wanted = previous.meta["ingest"]["content"], config.content()
-    default = IngestConfig().resolved()  # a key left out of either content is at its default
-    for key in dict.fromkeys([*wanted, *stored]):
-        theirs, mine = (c.get(key, default.get(key)) for c in (stored, wanted))
-        if theirs != mine:
-            raise ConfigError(f"{previous.path}: store was ingested with another '{key}' "
-                              f"config ({theirs} != {mine}); ingest into a new store")
+    differences = config.content_differences(previous.meta["ingest"]["content"])
+    if differences:
+        key, theirs, mine = differences[0]
+        raise ConfigError(f"{previous.path}: store was ingested with another '{key}' "
+                          f"config ({theirs} != {mine}); ingest into a new store")
 
 
 class _BugError(Exception):

@@ -13,8 +13,8 @@ dropped, and both are counted. A frame then takes, per stream (:func:`resample`)
   within the tolerance (a stream slower than the camera); an orientation quaternion within
   the values is interpolated by slerp (``scipy.spatial.transform``), never component-wise;
 - ``mean``: the mean of the samples within a window centred on the cloud's stamp (a fast
-  stream, e.g. 500 Hz force-torque averaged over the camera's period; a quaternion's mean is
-  normalised).
+  stream, e.g. 500 Hz force-torque averaged over the camera's period; a quaternion stream's
+  signs are first made continuous along the stream, and the mean normalised).
 
 Where a policy finds no sample the stream is null for that frame, never invented.
 """
@@ -118,19 +118,32 @@ def resample(reference: np.ndarray, stamps: np.ndarray, values: np.ndarray, poli
         hi = np.searchsorted(stamps, reference + window_ns // 2, side="right")
         counts = hi - lo
         ok = counts > 0
-        csum = np.concatenate([np.zeros((1, *values.shape[1:])),
-                               np.cumsum(values.astype(np.float64), axis=0)])
+        values = values.astype(np.float64)
+        if quaternion is not None:
+            values[:, quaternion] = _continuous_signs(values[:, quaternion])
+        csum = np.concatenate([np.zeros((1, *values.shape[1:])), np.cumsum(values, axis=0)])
         # stamps relative to the first: ns since the epoch lose precision in a float64 sum
         tsum = np.concatenate([[0.0], np.cumsum((stamps - stamps[0]).astype(np.float64))])
         n = np.maximum(counts, 1).reshape(-1, *([1] * (values.ndim - 1)))
         mean = (csum[hi] - csum[lo]) / n
-        if quaternion is not None and ok.any():  # the normalised mean (q and -q: w >= 0 both)
+        if quaternion is not None and ok.any():  # the normalised mean, then w >= 0
             mean[ok, quaternion] = Rotation.from_quat(mean[ok, quaternion]).as_quat(
                 canonical=True)
         centre = (tsum[hi] - tsum[lo]) / np.maximum(counts, 1)  # mean stamp, from the first
         skew = np.where(ok, np.rint(centre) + stamps[0] - reference, 0).astype(np.int64)
         return mean.astype(np.float32), skew, ok
     raise ValueError(f"unknown synchronisation policy {policy!r} (policies: {POLICIES})")
+
+
+def _continuous_signs(quats: np.ndarray) -> np.ndarray:
+    """Unit quaternions (S, 4) in stream order with each sign chosen to lie in the same
+    hemisphere as the previous sample's (q and -q are one rotation): their component-wise
+    mean is then a rotation between them, not a near-zero vector. Canonical w >= 0 inputs
+    flip between -q and q near w = 0 (178 and 182 degrees about x): each sample whose dot
+    product with the previous one is negative flips the sign of all that follow it."""
+    dots = np.einsum("ij,ij->i", quats[1:], quats[:-1])  # (S - 1,)
+    flips = np.concatenate([[0], np.cumsum(dots < 0)])  # (S,)
+    return np.where((flips % 2 == 1)[:, None], -quats, quats)
 
 
 def measured_rate(stamps: np.ndarray) -> float | None:

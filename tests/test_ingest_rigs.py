@@ -13,6 +13,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 
 from ingest import ingest, load_ingest_config
 from ingest.markers import _background, track
@@ -273,6 +274,27 @@ def test_a_vendor_ft_message_at_500_hz_is_averaged_over_the_camera_period(tmp_pa
                         sync={"streams": {"wrench": {"policy": "mean"}}})
     assert len(report.warnings) == 1 and "/netft/raw (wrench) runs at 500.0 Hz, configured " \
         "10 Hz" in report.warnings[0], report.warnings
+
+
+def test_a_pose_averaged_by_mean_keeps_a_turn_near_half_a_revolution(tmp_path: Path):
+    # q and -q are one rotation: 178 and 182 degrees about x, each stored with w >= 0, have
+    # opposite signs, and their component-wise mean would be the identity, not 180 degrees
+    log = LabLog()
+    truth = contact_streams(log, 4, np.random.default_rng(8), skip=("ee_pose",))
+    for stamp in truth["stamp"]:
+        for offset, degrees in ((-20 * MS, 178.0), (20 * MS, 182.0)):
+            q = Rotation.from_euler("x", degrees, degrees=True).as_quat()
+            log.add("/robot/ee_pose", "geometry_msgs/msg/PoseStamped", stamp + offset,
+                    log.pose(stamp + offset, q))
+    annotate(log.write(tmp_path / "logs" / "turn-001", "rosbag2"), "turn-001")
+    report, f = _ingest([tmp_path / "logs"], tmp_path / "store",
+                        sync={"streams": {"ee_pose": {"policy": "mean", "rate_hz": 20}}})
+    assert report.ok and report.warnings == [], (report.failed, report.warnings)
+    assert f.present["rotation"].all()
+    half_turn = Rotation.from_euler("x", 180.0, degrees=True)
+    error = (Rotation.from_quat(f.values["rotation"]) * half_turn.inv()).magnitude()
+    assert np.degrees(error).max() < 0.01, np.degrees(error)
+    assert (f.values["rotation"][:, 0] > 0).all()  # canonical: w = 0, then x > 0
 
 
 def test_a_rigs_ft_mount_is_kept_with_its_store_and_a_store_of_another_mount_refuses_it(

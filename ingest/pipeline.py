@@ -409,19 +409,26 @@ class _Run:
 
     def check_orphans(self, sidecars: dict[str, _Sidecar], sources: list[Source]) -> None:
         """A sidecar no recording claims is a failure (unless it is beside a failed one, or
-        annotates an episode whose recording failed)."""
-        claimed = set(self.claims)
+        annotates an episode whose recording failed, or a stored episode as the store holds
+        it: a changed one needs its recording, which labels, checks and joins it)."""
         failed = {f.path for f in self.report.failed}
         beside_failed = {str(sidecar_path(s.path).resolve()) for s in sources
                          if str(s.path) in failed}
-        stored = set(self.old["episode_id"]) if self.old is not None else set()
+        stored = ({r["episode_id"]: r for r in self.old.iter_rows(named=True)}
+                  if self.old is not None else {})
         for episode_id, side in sidecars.items():
-            # a sidecar of a stored episode whose recording was not given is not an orphan
-            if (episode_id in claimed | stored | self.failed_ids
+            if (episode_id in self.claims or episode_id in self.failed_ids
                     or str(side.path) in beside_failed):
                 continue
-            self._fail(side.path, f"{side.path}: annotation for unknown episode "
-                                  f"{episode_id!r} (no recording with that id)")
+            row = stored.get(episode_id)
+            if row is None:
+                self._fail(side.path, f"{side.path}: annotation for unknown episode "
+                                      f"{episode_id!r} (no recording with that id)")
+            elif side.sha256 != row["annotation_sha256"]:
+                self._fail(side.path, f"{side.path}: annotation differs from the store's for "
+                                      f"episode {episode_id!r} and its recording is not among "
+                                      "the inputs; ingest it together with its recording "
+                                      f"({row['source']})")
 
     # -- episodes -----------------------------------------------------------------------------
 

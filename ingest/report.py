@@ -82,8 +82,13 @@ class IngestReport:
                     f"episodes, {len(self.replaced)} replaced, {self.frames_added} frames)")
         if self.version is None:
             return f"{self.store}: nothing ingested, no store written"
-        return (f"{self.store}: unchanged at version {self.version} (every recording "
-                f"already ingested with the same content and config)")
+        if not self.failed:
+            return (f"{self.store}: unchanged at version {self.version} (every input already "
+                    "ingested with the same content and config)")
+        rest = ("the others already ingested with the same content and config"
+                if self.unchanged else "nothing else to ingest")
+        return (f"{self.store}: unchanged at version {self.version} ({len(self.failed)} "
+                f"{'input' if len(self.failed) == 1 else 'inputs'} failed; {rest})")
 
     def summary_rows(self) -> list[tuple[str, str]]:
         """(label, value) rows of the end-of-run summary."""

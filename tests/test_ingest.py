@@ -218,6 +218,40 @@ def test_changed_annotation_replaces_only_that_episode(tiny_recording: Path, tmp
                                       v2.frames(split, episodes=others).values["points"])
 
 
+def test_a_sidecar_given_alone_fails_when_changed_and_is_a_no_op_when_not(
+        tiny_recording: Path, tmp_path: Path):
+    data, root, cfg = tmp_path / "data", tmp_path / "store", load_ingest_config()
+    data.mkdir()
+    for p in sorted(tiny_recording.glob("seen-0000[0-3].*")):
+        shutil.copy(p, data / p.name)
+    ingest([data], root, cfg, seed=1, workers=1)
+    episodes = open_store(root).episodes
+    target, other = (e["episode_id"] for e in episodes.filter(
+        episodes["annotation_mode"] == "static").head(2).iter_rows(named=True))
+    side = (data / f"{target}.contacts.json").resolve()
+    same = ingest([side], root, cfg, workers=1)
+    assert same.ok and not same.changed
+    assert same.message.endswith("(every input already ingested with the same content and "
+                                 "config)")
+    ann = read_annotation(side)
+    ann.points = np.array([[0.01, 0.02, 0.4]])
+    write_annotation(side, ann)
+    alone = ingest([side], root, cfg, workers=1)  # the labels need the recording
+    assert not alone.changed and [f.path for f in alone.failed] == [str(side)]
+    assert alone.failed[0].message == (
+        f"{side}: annotation differs from the store's for episode {target!r} and its "
+        "recording is not among the inputs; ingest it together with its recording "
+        f"({(data / f'{target}.mcap').resolve()})")
+    assert alone.message.endswith("(1 input failed; nothing else to ingest)")
+    beside = ingest([side, data / f"{other}.mcap"], root, cfg, workers=1)
+    assert beside.unchanged == [other] and len(beside.failed) == 1
+    assert beside.message.endswith("(1 input failed; the others already ingested with the "
+                                   "same content and config)")
+    assert open_store(root).version == 1
+    together = ingest([side, data / f"{target}.mcap"], root, cfg, workers=1)
+    assert together.ok and together.replaced == [target]
+
+
 def test_a_store_refuses_another_content_config(tiny_recording: Path, tiny_store: Path,
                                                 tmp_path: Path):
     root = tmp_path / "store"

@@ -4,7 +4,8 @@ The result carries everything but the annotation, which the parent process joins
 every sidecar). Frame-level faults are repaired or nulled here and counted:
 
 - a sample with NaN or infinite values (or a zero quaternion) is discarded before
-  synchronisation (``nan_repaired``); the frame takes the nearest valid sample in tolerance;
+  synchronisation (``nan_repaired``), a TF transform too (a pose read from TF counts those
+  of its chain); the frame takes the nearest valid sample in tolerance;
 - messages out of stamp order are put back in order, repeated stamps dropped
   (``out_of_order``);
 - a cloud with fewer than ``sampling.min_points`` points in the crop gives no frame
@@ -92,7 +93,8 @@ def process_recording(path: str, kind: str, cfg: IngestConfig, episode_id: str |
     for column, role in synced_columns(cfg):
         policy, tolerance, window, rate = cfg.sync.policy(role)
         if role in cfg.transforms:
-            values, ok = _from_tf(rec, cfg, role, tree, frames.time_ns, tolerance)
+            values, ok, bad = _from_tf(rec, cfg, role, tree, frames.time_ns, tolerance)
+            nan += bad
             skew = np.zeros(len(frames), np.int64)  # looked up at the cloud stamps themselves
         else:
             notes: list[str] = []
@@ -257,16 +259,17 @@ def transform_tree(rec: Recording, cfg: IngestConfig) -> TransformTree | None:
 
 
 def _from_tf(rec: Recording, cfg: IngestConfig, role: str, tree: TransformTree | None,
-             stamps: np.ndarray, tolerance_ns: int) -> tuple[np.ndarray, np.ndarray]:
-    """The role's value at each cloud stamp from its TF chain, and where it exists."""
+             stamps: np.ndarray, tolerance_ns: int) -> tuple[np.ndarray, np.ndarray, int]:
+    """The role's value at each cloud stamp from its TF chain, where it exists, and how many
+    transforms of the chain were discarded as invalid."""
     assert tree is not None
     found = tf_values(tree, cfg, role, stamps, tolerance_ns)
+    chain = cfg.transforms[role]
     if found is None:
-        chain = cfg.transforms[role]
         frames = ", ".join(sorted(tree.frames())) or "none"
         raise DataError(f"{rec.path}: no TF chain from {chain.parent!r} to {chain.child!r} on "
                         f"{' or '.join(cfg.tf_topics)} (frames: {frames})")
-    return found
+    return *found, tree.invalid(chain.parent, chain.child)
 
 
 def tf_values(tree: TransformTree, cfg: IngestConfig, role: str, stamps: np.ndarray,

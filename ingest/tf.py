@@ -7,7 +7,8 @@ TF messages; :meth:`TransformTree.lookup` composes the chain at given stamps, in
 each moving edge between its samples: spherical linear interpolation of the rotation
 (``scipy.spatial.transform.Slerp``) and linear interpolation of the translation. A static edge
 (``/tf_static``) holds at every stamp. A stamp outside a moving edge's samples, or farther
-than the tolerance from both of its neighbours, has no pose.
+than the tolerance from both of its neighbours, has no pose. A transform whose quaternion is
+zero or not finite, or whose translation is not finite, is discarded as it is added.
 """
 
 from __future__ import annotations
@@ -60,18 +61,31 @@ class TransformTree:
             defaultdict(list))
         self._static: set[tuple[str, str]] = set()
         self._edges: dict[tuple[str, str], Edge] = {}  # built on demand, per edge
+        self._invalid: dict[tuple[str, str], int] = defaultdict(int)  # discarded, per edge
 
     def add(self, msg: object, static: bool) -> None:
-        """Add the transforms of one TFMessage (``static`` for ``/tf_static``)."""
+        """Add the transforms of one TFMessage (``static`` for ``/tf_static``); a transform
+        with a zero or non-finite quaternion or a non-finite translation is discarded (and
+        counted, :meth:`invalid`)."""
         for tr in msg.transforms:  # type: ignore[attr-defined]
             stamp = int(tr.header.stamp.sec) * 1_000_000_000 + int(tr.header.stamp.nanosec)
             key = (_frame(tr.header.frame_id), _frame(tr.child_frame_id))
             q, p = tr.transform.rotation, tr.transform.translation
-            self._samples[key].append((stamp, np.array([q.x, q.y, q.z, q.w], float),
-                                       np.array([p.x, p.y, p.z], float)))
+            quat = np.array([q.x, q.y, q.z, q.w], float)
+            position = np.array([p.x, p.y, p.z], float)
+            norm = np.linalg.norm(quat)
+            if not (np.isfinite(norm) and norm >= 1e-9 and np.isfinite(position).all()):
+                self._invalid[key] += 1
+                continue
+            self._samples[key].append((stamp, quat, position))
             if static:
                 self._static.add(key)
             self._edges.pop(key, None)
+
+    def invalid(self, parent: str, child: str) -> int:
+        """How many transforms :meth:`add` discarded on the edges from ``parent`` to
+        ``child`` (0 where the tree does not connect them)."""
+        return sum(self._invalid.get(key, 0) for key, _ in self.path(parent, child) or [])
 
     def frames(self) -> set[str]:
         """Every frame named by an edge."""

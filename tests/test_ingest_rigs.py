@@ -47,16 +47,19 @@ def _angle(stamp: int) -> float:
     return 0.2 + 1.5 * (stamp - T0) / 1e9  # rad, about the base's z axis
 
 
-def tf_log(path: Path, child: str, rng: np.random.Generator, kind: str = "rosbag2") -> dict:
-    """A log whose pose comes only on TF: the arm's flange at 25 Hz on /tf, the tool ``child``
-    on a static hop from it on /tf_static; the other streams of ``contact_streams``."""
+def tf_log(path: Path, child: str, rng: np.random.Generator, kind: str = "rosbag2",
+           spoilt: dict[int, tuple] | None = None) -> dict:
+    """A log whose pose comes only on TF: the arm's flange at 25 Hz on /tf (sample k's
+    quaternion replaced by ``spoilt[k]``), the tool ``child`` on a static hop from it on
+    /tf_static; the other streams of ``contact_streams``."""
     log = LabLog()
     truth = contact_streams(log, 6, rng, skip=("ee_pose",))
     for k in range(-1, 17):  # the arm's driver: 25 Hz, 13 ms off the camera's clock
         stamp = T0 + 13 * MS + k * 40 * MS
         half = _angle(stamp) / 2
+        q = (spoilt or {}).get(k, (0, 0, np.sin(half), np.cos(half)))
         log.add("/tf", TF, stamp, log.tf(stamp, [
-            ("base_link", "flange", (0.1 * k, 0.0, 0.5), (0, 0, np.sin(half), np.cos(half)))]))
+            ("base_link", "flange", (0.1 * k, 0.0, 0.5), q)]))
     s = np.sqrt(0.5)  # the tool hangs off the flange turned 90 degrees about x
     log.add("/tf_static", TF, T0 - 50 * MS, log.tf(T0 - 50 * MS, [
         ("flange", child, (0.0, 0.0, 0.1), (s, 0, 0, s))]))
@@ -74,15 +77,33 @@ def test_pose_from_tf_through_a_static_hop_is_interpolated_at_each_cloud(tmp_pat
     assert report.added == ["ur5e-001"]
     _one_failure(report, logs / "ur5e-002", "no TF chain from 'base_link' to 'tool0'")
     assert f.present["rotation"].all()
-    # by hand: slerp about one axis turns the angle linearly in time, so the flange is at
-    # Rz(angle(t)); composing with the static Rx(90 deg) hop, (0, 0, s, c) * (r, 0, 0, r)
-    # = (c r, s r, s r, c r) with s, c = sin, cos of half the angle and r = sqrt(1/2).
+    np.testing.assert_allclose(f.values["rotation"], _tool_rotation(truth), atol=1e-6)
+    np.testing.assert_allclose(f.values["wrench"], truth["wrench"], atol=1e-6)
+
+
+def _tool_rotation(truth: dict) -> np.ndarray:
+    """The tool's rotation (F, 4) of :func:`tf_log` at the clouds' stamps, by hand: slerp about
+    one axis turns the angle linearly in time, so the flange is at Rz(angle(t)); composing with
+    the static Rx(90 deg) hop, (0, 0, s, c) * (r, 0, 0, r) = (c r, s r, s r, c r) with s, c =
+    sin, cos of half the angle and r = sqrt(1/2)."""
     half = np.array([_angle(t) for t in truth["stamp"]]) / 2
     r = np.sqrt(0.5)
-    expected = np.stack([np.cos(half) * r, np.sin(half) * r, np.sin(half) * r,
-                         np.cos(half) * r], axis=1)
-    np.testing.assert_allclose(f.values["rotation"], expected, atol=1e-6)
-    np.testing.assert_allclose(f.values["wrench"], truth["wrench"], atol=1e-6)
+    return np.stack([np.cos(half) * r, np.sin(half) * r, np.sin(half) * r, np.cos(half) * r],
+                    axis=1)
+
+
+def test_a_zero_or_nan_quaternion_on_tf_is_discarded_and_counted(tmp_path: Path):
+    logs = tmp_path / "logs"
+    logs.mkdir()
+    truth = tf_log(logs / "ur5e-001", "tool0", np.random.default_rng(1),
+                   spoilt={3: (0, 0, 0, 0), 8: (np.nan, 0, 0, 1)})
+    report, f = _ingest([logs], tmp_path / "store",
+                        transforms={"ee_pose": {"parent": "base_link", "child": "tool0"}})
+    assert report.ok, report.failed
+    assert open_store(tmp_path / "store").episodes["nan_repaired"].to_list() == [2]
+    # the neighbours of each lost sample, 80 ms apart, are both within the tolerance
+    assert f.present["rotation"].all()
+    np.testing.assert_allclose(f.values["rotation"], _tool_rotation(truth), atol=1e-6)
 
 
 # -- depth images --------------------------------------------------------------------------

@@ -17,7 +17,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-__all__ = ["TMP_PREFIX", "atomic_file", "file_component", "temp_sibling",
+__all__ = ["TMP_PREFIX", "atomic_file", "file_component", "temp_final", "temp_sibling",
            "write_json_atomic", "write_parquet_atomic", "write_text_atomic"]
 
 TMP_PREFIX = ".tmp-"
@@ -47,6 +47,16 @@ def file_component(text: str, limit: int = 120) -> str:
 def temp_sibling(final: Path) -> Path:
     """A unique temporary name in ``final``'s folder (same filesystem, so rename is atomic)."""
     return final.with_name(f"{TMP_PREFIX}{uuid.uuid4().hex[:8]}-{final.name}.part")
+
+
+_TEMP = re.compile(rf"{re.escape(TMP_PREFIX)}[0-9a-f]{{8}}-(?P<final>.+)\.part")
+
+
+def temp_final(temp: Path) -> str | None:
+    """The final name a temporary of :func:`temp_sibling` stands for, or None where ``temp``
+    is not one (a stranger's ``.tmp-*`` file keeps its own meaning)."""
+    match = _TEMP.fullmatch(temp.name)
+    return match["final"] if match else None
 
 
 @contextlib.contextmanager

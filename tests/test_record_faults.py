@@ -14,6 +14,7 @@ from record.sim import load_rig_config, rig
 from record.sim.contact import BuildError
 from record.sim.dataset import MANIFEST, record_dataset
 from record.sim.rig import BUILD_ATTEMPTS, plan_episodes, simulate_episode
+from store.atomic import temp_sibling
 from store.contract import EpisodeInfo
 from store.errors import ConfigError, DataError
 from tests.conftest import TINY_SEED
@@ -100,6 +101,27 @@ def test_a_manifest_that_is_not_a_json_object_is_refused(tmp_path: Path, text: s
     with pytest.raises(ConfigError, match=f"{MANIFEST}: manifest is not a JSON object"):
         record_dataset(load_rig_config("tiny"), out, seed=0)
     assert [p.name for p in out.iterdir()] == [MANIFEST]
+
+
+def test_only_the_recorders_own_temporary_files_are_removed(tmp_path: Path):
+    cfg = load_rig_config("tiny", overrides={"dataset": {"seen_episodes": 1,
+                                                         "unseen_episodes": 0}})
+    out = tmp_path / "rec"
+    out.mkdir()
+    stranger, cache = out / ".tmp-othertool.part", out / ".tmp-cache"
+    stranger.write_text("theirs")
+    cache.mkdir()
+    with pytest.raises(ConfigError, match="folder exists and is not a recording"):
+        record_dataset(cfg, out, seed=0)  # checked before anything is removed
+    assert stranger.read_text() == "theirs" and cache.is_dir()
+    record_dataset(cfg, out, seed=0, overwrite=True)
+    assert stranger.read_text() == "theirs" and cache.is_dir()
+    manifest = json.loads((out / MANIFEST).read_text())
+    (out / MANIFEST).write_text(json.dumps(manifest | {"status": "in_progress"}))
+    partial = temp_sibling(out / "seen-00000.mcap")  # a run killed while writing it
+    partial.write_bytes(b"half")
+    record_dataset(cfg, out, seed=0)  # resumes, its own leftover gone
+    assert not partial.exists() and stranger.read_text() == "theirs" and cache.is_dir()
 
 
 def test_a_negative_rig_seed_is_refused(tmp_path: Path):

@@ -23,7 +23,7 @@ from record.annotation import sidecar_path, write_annotation
 from record.sim.config import RigConfig
 from record.sim.rig import GEL_IMAGE_STREAMS, EpisodeSpec, plan_episodes, simulate_episode
 from record.writer import EpisodeWriter
-from store.atomic import TMP_PREFIX, write_json_atomic
+from store.atomic import temp_final, write_json_atomic
 from store.config import to_dict
 from store.contract import ANNOTATION_SUFFIX
 from store.errors import ConfigError
@@ -78,18 +78,37 @@ def _prepare(out: Path, manifest: dict, overwrite: bool, reuse: bool) -> bool:
     Returns True when ``out`` already holds this very recording, complete, and ``reuse``."""
     if out.exists() and not out.is_dir():
         raise ConfigError(f"{out}: exists and is not a folder")
-    existing = out / MANIFEST
-    ours = [p for p in out.iterdir() if p.suffix == ".mcap" or p.name.endswith(ANNOTATION_SUFFIX)
-            or p.name == MANIFEST or p.name.startswith(TMP_PREFIX)] if out.is_dir() else []
+    if not out.is_dir():
+        return False
+    entries = list(out.iterdir())
+    leftovers = [p for p in entries if p.is_file() and _ours(temp_final(p) or "")]
     if overwrite:
-        for p in ours:
+        for p in leftovers + [p for p in entries if p.is_file() and _ours(p.name)]:
             p.unlink()
         return False
-    for p in ours:
-        if p.name.startswith(TMP_PREFIX):
-            p.unlink()  # a partial file from an interrupted run
-    if not out.is_dir() or not any(out.iterdir()):
-        return False
+    if len(leftovers) < len(entries):
+        old = _old_manifest(out)  # before anything is removed: a stranger's folder is kept
+        same = old.get("config") == manifest["config"] and old.get("seed") == manifest["seed"]
+        if same and old.get("status") == "complete" and reuse:
+            return True
+        if old.get("status") == "complete" or not same:
+            why = ("holds a complete recording" if same else
+                   "holds a recording of another config/seed")
+            raise ConfigError(f"{out}: {why}; pass --overwrite to record again")
+    for p in leftovers:
+        p.unlink()  # a partial file of an interrupted run
+    return False
+
+
+def _ours(name: str) -> bool:
+    """Whether ``name`` is one of the recorder's own files (an episode, a sidecar, the
+    manifest)."""
+    return name.endswith(".mcap") or name.endswith(ANNOTATION_SUFFIX) or name == MANIFEST
+
+
+def _old_manifest(out: Path) -> dict:
+    """The manifest of the recording in ``out``; a folder without a readable one is refused."""
+    existing = out / MANIFEST
     if not existing.is_file():
         raise ConfigError(f"{out}: folder exists and is not a recording; pass --overwrite to "
                           "record into it")
@@ -99,13 +118,7 @@ def _prepare(out: Path, manifest: dict, overwrite: bool, reuse: bool) -> bool:
         raise ConfigError(f"{existing}: unreadable manifest; pass --overwrite") from None
     if not isinstance(old, dict):
         raise ConfigError(f"{existing}: manifest is not a JSON object; pass --overwrite")
-    same = old.get("config") == manifest["config"] and old.get("seed") == manifest["seed"]
-    if same and old.get("status") == "complete" and reuse:
-        return True
-    if old.get("status") == "complete" or not same:
-        why = "holds a complete recording" if same else "holds a recording of another config/seed"
-        raise ConfigError(f"{out}: {why}; pass --overwrite to record again")
-    return False
+    return old
 
 
 def _run(todo: list[EpisodeSpec], cfg: RigConfig, out: Path, workers: int) -> Iterator[int]:

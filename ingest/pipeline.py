@@ -374,6 +374,8 @@ class _Run:
         for s in sources:
             sha = digests[s.path]
             if isinstance(sha, DataError):
+                if s.cut is not None:
+                    self.failed_ids.add(s.cut.episode_id)  # its sidecar is no orphan
                 continue
             if s.cut is not None:
                 c = s.cut
@@ -468,6 +470,8 @@ class _Run:
     def _write(self, source: Source, result: _Outcome, sidecars: dict[str, _Sidecar]) -> None:
         """Add one outcome to the version (the parent's side of the recording's boundary); an
         :class:`OSError` is the store's (it ends the run)."""
+        if isinstance(result, Unexpected | DataError) and source.cut is not None:
+            self.failed_ids.add(source.cut.episode_id)  # its sidecar is no orphan
         if isinstance(result, Unexpected):
             self._bug(source.name, result)
         elif isinstance(result, DataError):

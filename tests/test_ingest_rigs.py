@@ -404,10 +404,12 @@ def test_a_session_log_is_cut_into_episodes_by_its_manifest(tmp_path: Path):
     for k, s in enumerate(starts):
         rows.append(f"grasp-{k},{s - 50 * MS},{s + 600 * MS},grasp-{k}.contacts.json")
         annotate(logs / f"grasp-{k}.mcap", f"grasp-{k}")  # sidecar names only
-    rows.append(f"grasp-late,{T0 + 99 * 10**9},{T0 + 100 * 10**9},grasp-1.contacts.json")
+    rows.append(f"grasp-late,{T0 + 99 * 10**9},{T0 + 100 * 10**9},grasp-late.contacts.json")
+    annotate(logs / "grasp-late.mcap", "grasp-late")
     (logs / "session-0412.episodes.csv").write_text("\n".join(rows) + "\n")
     report, _ = _ingest([logs], tmp_path / "store")
     assert report.added == ["grasp-0", "grasp-1", "grasp-2"]
+    # one failure: the sidecar of the episode whose cut failed is no orphan
     _one_failure(report, session, "the range lies outside the log's messages")
     assert "manifest episode 'grasp-late'" in report.failed[0].message
     store = open_store(tmp_path / "store")

@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
+from mcap.reader import make_reader
 
 from bench.fuzz_ingest import rewrite
 from ingest import ingest, load_ingest_config
@@ -98,6 +99,22 @@ def test_contract_violations_fail_that_file_only(tiny_recording: Path, tmp_path:
     bad = data / "seen-00002.mcap"
     _rewrite(tiny_recording / "seen-00002.mcap", bad, **kwargs)
     _one_failure(data, tmp_path, bad, problem)
+
+
+def test_a_cut_of_a_log_of_another_profile_fails_as_the_whole_log_does(
+        tiny_recording: Path, tmp_path: Path):
+    data = _data(tiny_recording, tmp_path)
+    bad = data / "seen-00002.mcap"
+    _rewrite(tiny_recording / "seen-00002.mcap", bad, profile="ros1")
+    with bad.open("rb") as fh:  # the whole log, as one episode of a session
+        stats = make_reader(fh).get_summary().statistics
+    start, end = stats.message_start_time, stats.message_end_time
+    (data / "seen-00002.episodes.csv").write_text(
+        f"episode_id,start_ns,end_ns\nseen-00002,{start},{end}\n")
+    report = ingest([data], tmp_path / "store", load_ingest_config(), workers=1)
+    assert report.added == [GOOD] and [f.message for f in report.failed] == [
+        f"{bad.resolve()}: MCAP profile is 'ros1', expected 'ros2' (manifest episode "
+        f"'seen-00002', log time {start} to {end} ns)"]
 
 
 def test_an_optional_role_may_be_absent(tiny_recording: Path, tmp_path: Path):

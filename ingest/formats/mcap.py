@@ -89,9 +89,8 @@ class McapLog(Log):
         meta, schemas, topics = None, {}, {}
         with _Faults(self.path):
             for rec in StreamReader(self._stream(), skip_magic=False, emit_chunks=True).records:
-                if isinstance(rec, Header) and rec.profile != PROFILE:
-                    raise DataError(f"{self.path}: MCAP profile is {rec.profile!r}, expected "
-                                    f"{PROFILE!r}")
+                if isinstance(rec, Header):
+                    _check_profile(self.path, rec)
                 if isinstance(rec, Metadata) and rec.name == EPISODE_METADATA:
                     meta = dict(rec.metadata)
                 elif isinstance(rec, Schema):
@@ -170,9 +169,8 @@ class McapLog(Log):
                                         f"{rec.channel_id}")
                     if ch.topic in wanted:
                         yield decode_message(self.path, schemas[ch.schema_id], ch, rec)
-                elif isinstance(rec, Header) and rec.profile != PROFILE:
-                    raise DataError(f"{self.path}: MCAP profile is {rec.profile!r}, expected "
-                                    f"{PROFILE!r}")
+                elif isinstance(rec, Header):
+                    _check_profile(self.path, rec)
                 elif isinstance(rec, Schema):
                     schemas[rec.id] = rec
                 elif isinstance(rec, Channel):
@@ -187,12 +185,20 @@ class McapLog(Log):
                end_ns: int | None) -> Iterator[LogMessage]:
         with _Faults(self.path):
             reader = SeekingReader(self._stream(), validate_crcs=True)
+            _check_profile(self.path, reader.get_header())
             for schema, ch, rec in reader.iter_messages(topics=sorted(wanted),
                                                          starting_at=start_ns,
                                                          ending_at=end_ns):
                 if schema is None:
                     raise DataError(f"{self.path}: topic {ch.topic} has no schema")
                 yield decode_message(self.path, schema, ch, rec)
+
+
+def _check_profile(path: Path, header: Header) -> None:
+    """Refuse a file whose MCAP profile is not the recording contract's (``ros2``), whichever
+    way it is read."""
+    if header.profile != PROFILE:
+        raise DataError(f"{path}: MCAP profile is {header.profile!r}, expected {PROFILE!r}")
 
 
 class _Faults:

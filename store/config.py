@@ -2,7 +2,8 @@
 
 Configs never execute code. A config is built from defaults, then a preset file, then a user
 file, then command-line overrides, each a plain mapping merged by :func:`merge`. Field types are
-checked and coerced (``int`` to ``float``, lists to tuples, tables to dicts); a dataclass may
+checked and coerced (``int`` to ``float``, lists to tuples, tables to dicts; a ``float`` must be
+finite: TOML's ``nan`` and ``inf`` are refused, naming the key); a dataclass may
 validate its values in ``__post_init__`` by raising ``ValueError``, which becomes a
 :class:`ConfigError` naming the source.
 """
@@ -10,6 +11,7 @@ validate its values in ``__post_init__`` by raising ``ValueError``, which become
 from __future__ import annotations
 
 import dataclasses
+import math
 import tomllib
 import types
 import typing
@@ -142,4 +144,6 @@ def _coerce(tp: Any, value: Any, source: str, key: str) -> Any:
         tp is bool or not isinstance(value, bool)
     )):
         raise ConfigError(f"{source}: '{key}' must be {tp.__name__}, got {value!r}")
+    if tp is float and not math.isfinite(value):  # TOML's nan and inf pass every "x <= 0"
+        raise ConfigError(f"{source}: '{key}' must be a finite number, got {value!r}")
     return value

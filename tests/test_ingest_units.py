@@ -168,6 +168,10 @@ def test_default_toml_equals_the_code_defaults():
     ("[sampling]\npoints = 200000\nheight = 17\n", "1 <= height <= 16"),
     ("[crop]\nz = [0.9, 0.1]\n", "crop.z"),
     ("[topics]\nwrench = '/camera/depth/points'\n", "same topic"),
+    ("[sync.streams.wrench]\ntolerance_ms = nan\n",
+     "'sync.streams.wrench.tolerance_ms' must be a finite number, got nan"),
+    ("[depth]\nunit_16uc1 = inf\n", "'depth.unit_16uc1' must be a finite number, got inf"),
+    ("[gel]\nmm_per_px = nan\n", "'gel.mm_per_px' must be a finite number, got nan"),
 ])
 def test_bad_ingest_configs_name_the_problem(tmp_path: Path, text: str, problem: str):
     path = tmp_path / "bad.toml"

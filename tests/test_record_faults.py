@@ -136,6 +136,19 @@ def test_camera_elevation_must_stay_below_vertical():
         load_rig_config("tiny", overrides={"camera": {"elevation_deg": [30, 90]}})
 
 
+@pytest.mark.parametrize(("text", "key"), [
+    ("[timing]\nrate_hz = nan\n", "timing.rate_hz"),
+    ("[physics]\nmax_rate_hz = inf\n", "physics.max_rate_hz"),
+    ("[gel_images]\nrate_hz = nan\n", "gel_images.rate_hz"),
+])
+def test_a_value_that_is_not_a_finite_number_is_refused_naming_its_key(tmp_path: Path,
+                                                                      text: str, key: str):
+    path = tmp_path / "rig.toml"
+    path.write_text(text)
+    with pytest.raises(ConfigError, match=rf"{path}: '{key}' must be a finite number, got "):
+        load_rig_config("tiny", path)
+
+
 def _failing(monkeypatch: pytest.MonkeyPatch, fails: int) -> list[dict]:
     """Make the next ``fails`` world draws fail; returns the generator state of every draw."""
     states: list[dict] = []

@@ -100,9 +100,13 @@ def test_traction_carries_shear_and_twist_and_slips_first_where_pressure_is_low(
     moment = (fp.cells[:, 0] * t[:, 1] - fp.cells[:, 1] * t[:, 0]).sum()
     assert moment == pytest.approx(twist, abs=1e-9)
     assert (np.linalg.norm(t, axis=1) <= GEL.friction * force + 1e-9).all()  # Coulomb
-    assert slip.any() and not slip.all()  # partial slip ...
+    # slip counts pressed cells only: the strip leaves most of the pad untouched, and those
+    # cells in the slip zone would make every comparison below hold whatever the traction
+    assert (force == 0).sum() > len(fp) / 3 and not slip[force == 0].any()
+    assert slip.any() and not slip[force > 0].all()  # partial slip ...
     assert force[slip].mean() < force[~slip & (force > 0)].mean()  # ... at the light edges
     more, slip_more = traction(fp, force, shear * 3, twist, GEL)
+    assert not slip_more[force == 0].any()
     assert slip_more.sum() > slip.sum()  # the slip zone grows with the load
     np.testing.assert_allclose(more.sum(0), shear * 3, atol=1e-6)
 

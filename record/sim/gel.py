@@ -159,7 +159,8 @@ def pressure(fp: Footprint, load: float, params: GelParams) -> np.ndarray:
 def traction(fp: Footprint, force: np.ndarray, shear: np.ndarray, twist: float,
              params: GelParams, iterations: int = 30) -> tuple[np.ndarray, np.ndarray]:
     """Per-cell tangential force (K, 2) N carrying the pad's ``shear`` (2,) N and ``twist``
-    (N*mm about the pad normal), and which cells slip (K,) bool.
+    (N*mm about the pad normal), and which pressed cells slip (K,) bool (a cell without
+    pressure carries nothing and is never counted as slipping).
 
     Sticking cells carry a uniform shear stress plus a rigid twist about their centroid; a cell
     whose stress exceeds ``friction`` x its pressure slips and carries that limit along its
@@ -186,7 +187,7 @@ def traction(fp: Footprint, force: np.ndarray, shear: np.ndarray, twist: float,
         t[stick] = trial
         over = stick & (np.linalg.norm(t, axis=1) > cap)
         if not over.any():
-            return t, slip
+            break
         norm = np.linalg.norm(t[over], axis=1, keepdims=True)
         t[over] *= cap[over, None] / norm
         slip = slip | over

@@ -21,11 +21,11 @@ import numpy as np
 from ingest.annotate import check_annotation, probe
 from ingest.config import IngestConfig
 from ingest.decoders import Context, decoder
-from ingest.episode import measure, message_stamps, transform_tree
+from ingest.episode import episode_info, measure, message_stamps, transform_tree
 from ingest.reader import Recording, read_recording
 from ingest.sources import Source
 from record.annotation import ContactAnnotation, recording_stem, sidecar_path, write_annotation
-from store.contract import ANNOTATION_SUFFIX, EpisodeInfo, check_labels
+from store.contract import ANNOTATION_SUFFIX, check_labels
 from store.errors import ConfigError, DataError
 from store.modalities import REFERENCE
 from store.preprocess import crop_mask
@@ -107,7 +107,7 @@ def load_cloud(source: Source, cfg: IngestConfig, frame: int = 0) -> EpisodeClou
     if not len(xyz):
         raise DataError(f"{source.name}: cloud {frame} has no point inside the crop box")
     rgb = _colours(msg)
-    info = _info(source, rec)
+    info = episode_info(rec)
     return EpisodeCloud(source, info.episode_id if info else _episode_id(source), frame,
                         int(stamps[order[frame]]), str(msg.header.frame_id),
                         xyz, None if rgb is None else rgb[keep], rec,
@@ -124,16 +124,6 @@ def _points_only(cfg: IngestConfig) -> IngestConfig:
 def _episode_id(source: Source) -> str:
     """The episode id of a recording without ``unic.episode`` metadata (as ingest names it)."""
     return source.cut.episode_id if source.cut is not None else recording_stem(source.path)
-
-
-def _info(source: Source, rec: Recording) -> EpisodeInfo | None:
-    """The recording's ``unic.episode`` metadata (never for a cut: the manifest names it)."""
-    if rec.metadata is None or source.cut is not None:
-        return None
-    try:
-        return EpisodeInfo.from_metadata(rec.metadata)
-    except (KeyError, TypeError, ValueError) as exc:
-        raise DataError(f"{source.path}: invalid unic.episode metadata ({exc})") from None
 
 
 def _colours(msg: Any) -> np.ndarray | None:

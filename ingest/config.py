@@ -278,8 +278,9 @@ class IngestConfig:
         return tuple(r.name for m in self.entries for r in m.roles if r.required)
 
     def role_of(self) -> dict[str, str]:
-        """Topic name -> role, for the roles read."""
-        return {self.topics[r]: r for r in self.roles}
+        """Topic name -> role, for the roles read from their own topics (those of
+        :attr:`transforms` come from TF)."""
+        return {self.topics[r]: r for r in self.roles if r not in self.transforms}
 
     def resolved(self) -> dict[str, Any]:
         """The whole config as a plain mapping, the sync tolerance and the roles resolved."""

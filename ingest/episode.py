@@ -38,8 +38,9 @@ from store.modalities import REFERENCE
 from store.preprocess import crop, frame_rng, sample
 from store.tables import EpisodeFrames
 
-__all__ = ["MAX_STAMP_NS", "RATE_WARNING", "EpisodeResult", "measure", "message_stamps",
-           "process_recording", "synced_columns", "tf_values", "transform_tree"]
+__all__ = ["MAX_STAMP_NS", "RATE_WARNING", "EpisodeResult", "episode_info", "measure",
+           "message_stamps", "process_recording", "synced_columns", "tf_values",
+           "transform_tree"]
 
 RATE_WARNING = 0.2
 """A stream whose measured rate differs from its configured one by more than this share is
@@ -83,7 +84,7 @@ def process_recording(path: str, kind: str, cfg: IngestConfig, episode_id: str |
     Raises :class:`DataError` (one line naming the file) for a file-level fault.
     """
     rec = read_recording(Path(path), kind, cfg, start_ns, end_ns, tf=probe is not None)
-    info = _episode_info(rec) if episode_id is None else None
+    info = episode_info(rec) if episode_id is None else None
     episode_id = episode_id or (info.episode_id if info else recording_stem(path))
     frames, quality = _cloud_frames(rec, episode_id, cfg)
     shapes: dict[str, tuple[int, ...]] = {}
@@ -174,7 +175,10 @@ def _to_frame(points: np.ndarray, frame: str, cloud_frame: str, tree: TransformT
     return rotation[0].apply(points) + translation[0]
 
 
-def _episode_info(rec: Recording) -> EpisodeInfo | None:
+def episode_info(rec: Recording) -> EpisodeInfo | None:
+    """The recording's ``unic.episode`` metadata, where it has a record (never for a cut of a
+    session log: the manifest names its episode); an invalid record is a :class:`DataError`
+    naming the file. Ingest's and the annotation tool's reading."""
     if rec.metadata is None:
         return None
     try:

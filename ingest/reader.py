@@ -40,7 +40,7 @@ def read_recording(path: Path, kind: str, cfg: IngestConfig, start_ns: int | Non
     """Read the mapped topics of the recording at ``path`` (``kind``: a format of
     :data:`ingest.formats.FORMATS`), those logged within [``start_ns``, ``end_ns``] if given;
     the TF topics too where a role's pose comes from TF, or with ``tf``."""
-    roles = {cfg.topics[r]: r for r in cfg.roles if r not in cfg.transforms}
+    roles = cfg.role_of()
     aux = {cfg.depth.camera_info} | (set(cfg.tf_topics) if cfg.transforms or tf else set())
     rec = Recording(path, None, {r: [] for r in cfg.roles}, {}, {t: [] for t in aux})
     with FORMATS[kind].open(path) as log:

@@ -147,7 +147,7 @@ def topic_roles(cfg: IngestConfig) -> dict[str, str]:
     """Topic -> :class:`Event` role of what a live source reads: the mapped streams but those
     read from TF, the TF topics where a role is, and the depth camera's intrinsics (for a
     cloud that comes as depth images)."""
-    roles = {cfg.topics[r]: r for r in cfg.roles if r not in cfg.transforms}
+    roles = cfg.role_of()
     if cfg.transforms:
         roles |= dict(zip(cfg.tf_topics, TF_ROLES, strict=True))
     return roles | {cfg.depth.camera_info: CAMERA_INFO}

@@ -56,11 +56,8 @@ class Log(abc.ABC):
 
     @abc.abstractmethod
     def metadata(self) -> dict[str, str] | None:
-        """The ``unic.episode`` metadata record, where the log has one."""
-
-    @abc.abstractmethod
-    def topics(self) -> dict[str, str]:
-        """Every topic of the log and its message type (``pkg/msg/Type``)."""
+        """The ``unic.episode`` metadata record, where the log has one (ask after reading its
+        messages whole: an MCAP file's record is met on the way)."""
 
     @abc.abstractmethod
     def span(self) -> tuple[int, int] | None:

@@ -66,8 +66,6 @@ class McapLog(Log):
         super().__init__(path)
         self._file: IO[bytes] | None = None
         self._metadata: dict[str, str] | None = None
-        self._topics: dict[str, str] | None = None
-        self._read_whole = False  # a whole pass has seen every metadata record
 
     def close(self) -> None:
         if self._file is not None:
@@ -84,39 +82,8 @@ class McapLog(Log):
         self._file.seek(0)
         return self._file
 
-    def _scan(self) -> None:
-        """Metadata and topics without decompressing the chunks (one pass over the records)."""
-        meta, schemas, topics = None, {}, {}
-        with _Faults(self.path):
-            for rec in StreamReader(self._stream(), skip_magic=False, emit_chunks=True).records:
-                if isinstance(rec, Header):
-                    _check_profile(self.path, rec)
-                if isinstance(rec, Metadata) and rec.name == EPISODE_METADATA:
-                    meta = dict(rec.metadata)
-                elif isinstance(rec, Schema):
-                    schemas[rec.id] = rec
-                elif isinstance(rec, Channel) and rec.schema_id in schemas:
-                    topics[rec.topic] = normalise_type(schemas[rec.schema_id].name)
-        if not topics:
-            # channels may live inside the chunks only: read them the decompressing way
-            with _Faults(self.path):
-                for rec in StreamReader(self._stream()).records:
-                    if isinstance(rec, Schema):
-                        schemas[rec.id] = rec
-                    elif isinstance(rec, Channel) and rec.schema_id in schemas:
-                        topics[rec.topic] = normalise_type(schemas[rec.schema_id].name)
-        self._metadata, self._topics = meta, topics
-
     def metadata(self) -> dict[str, str] | None:
-        if self._topics is None and not self._read_whole:
-            self._scan()
-        return self._metadata
-
-    def topics(self) -> dict[str, str]:
-        if self._topics is None:
-            self._scan()
-        assert self._topics is not None
-        return dict(self._topics)
+        return self._metadata  # read by the whole-file pass (a cut's episode is the manifest's)
 
     def span(self) -> tuple[int, int] | None:
         with _Faults(self.path):
@@ -179,7 +146,6 @@ class McapLog(Log):
                     channels[rec.id] = rec
                 elif isinstance(rec, Metadata) and rec.name == EPISODE_METADATA:
                     self._metadata = dict(rec.metadata)
-        self._read_whole = True
 
     def _range(self, wanted: set[str], start_ns: int | None,
                end_ns: int | None) -> Iterator[LogMessage]:

@@ -54,9 +54,6 @@ class BagLog(Log):
     def metadata(self) -> dict[str, str] | None:
         return None  # bags carry no unic.episode record; the sidecar gives the labels
 
-    def topics(self) -> dict[str, str]:
-        return {c.topic: normalise_type(c.msgtype) for c in self._open().connections}
-
     def span(self) -> tuple[int, int] | None:
         reader = self._open()
         if not reader.message_count:

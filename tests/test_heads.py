@@ -76,3 +76,29 @@ def test_heads_are_picked_by_name_and_unknown_names_are_refused():
     assert set(HEADS) == {"sampling", "regression"}
     with pytest.raises(ValueError, match="unknown head 'voxel'"):
         ModelConfig(head="voxel")
+
+
+def test_the_regression_head_decodes_no_contact_as_an_empty_patch_and_scores_its_points():
+    # A forward pass of the e2e head whose last layer regresses every point to the cloud's
+    # mean: frame 0's cloud is centred on the camera (no contact), frame 1's 0.5 m before it.
+    cfg = ModelConfig(head="regression")
+    head = RegressionHead(cfg).eval()
+    torch.nn.init.zeros_(head.mlp[-1].weight)
+    torch.nn.init.zeros_(head.mlp[-1].bias)
+    points = torch.zeros(2, 16, 3)
+    points[1, :, 2] = 0.5
+    patches, contact = [], []
+    for frame in points:
+        norm = Normalize(3)
+        norm.mean.copy_(frame.mean(0))
+        with torch.no_grad():
+            out = head(torch.randn(1, cfg.width), frame[None], norm)  # (1, L, 3)
+        pred = head.decode(out, frame[None])
+        patches.append(pred.patches[0])
+        contact.append(bool(pred.contact[0]))
+        labels = torch.ones(1, 16)  # every point in the true patch
+        scores = head.score(out, frame[None], labels, torch.ones(1, dtype=torch.bool))
+        assert torch.isfinite(scores.chamfer).all()  # scored whatever decode says of contact
+    assert contact == [False, True]
+    assert patches[0].shape == (0, 3)  # empty: no contact (the Prediction contract)
+    assert patches[1].shape == (cfg.regression_points, 3)

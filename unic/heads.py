@@ -213,11 +213,17 @@ class RegressionHead(Head):
         return d.amin(2).mean() + d.amin(1).mean()
 
     def decode(self, out: Tensor, points: Tensor) -> Prediction:
-        contact = np.linalg.norm(out.mean(1).numpy(), axis=1) >= self.contact_distance
-        return Prediction(None, list(out.numpy()), contact, points.numpy())
+        """The L points are the patch of a frame in contact; a frame out of contact has an
+        empty patch (its points are the code for no contact, not a place in the scene)."""
+        xyz = out.numpy()  # (B, L, 3)
+        contact = np.linalg.norm(xyz.mean(1), axis=1) >= self.contact_distance  # (B,)
+        patches = [p if c else p[:0] for p, c in zip(xyz, contact, strict=True)]
+        return Prediction(None, patches, contact, points.numpy())
 
     def score(self, out: Tensor, points: Tensor, labels: Tensor,
               has_contact: Tensor) -> FrameScores:
+        """All L points are scored on every frame, whatever :meth:`decode` says of contact
+        (the paper's rule for the baseline; it has no ``miss_rate``)."""
         pred_mask = torch.ones(out.shape[:2], dtype=torch.bool)
         chamfer, point = contact_scores(out.float(), pred_mask, points.float(), labels.float(),
                                         has_contact)

@@ -48,8 +48,8 @@ class EpisodeReplay:
     predicted: np.ndarray  # (F, M) affordance in [-1, 1]
     truth: np.ndarray  # (F, M) label affordance
     annotation: list[np.ndarray]  # F arrays (N, 3), annotated contact points
-    wrench: np.ndarray  # (F, 6) N, N*m; NaN where missing
-    tactile: np.ndarray  # (F, 2, H, W, 2) mm; NaN where missing
+    wrench: np.ndarray | None  # (F, 6) N, N*m; NaN where missing; None: the rig has none
+    tactile: np.ndarray | None  # (F, 2, H, W, 2) mm; NaN where missing; None: no gels
     metrics: dict[str, np.ndarray]  # name -> (F,), NaN where undefined
     tcp_pose: np.ndarray | None = None  # (F, 7) TCP in the camera frame (m, x y z w); NaN missing
     ft_mount: Mount = FT_MOUNT  # the F/T sensor in the TCP frame (the store's ingest config)
@@ -176,9 +176,11 @@ def write_replay(path: str | Path, replay: EpisodeReplay) -> Path:
             _log_cloud(rec, "/true", replay.points[i], replay.truth[i], replay.annotation[i])
             if tcp:
                 _log_tcp(rec, replay.tcp_pose[i])
-            _log_wrench(rec, "/predicted/tcp/sensor/wrench" if tcp else "/wrench/arrows/wrench",
-                        replay.wrench[i])
-            _log_tactile(rec, replay.tactile[i])
+            if replay.wrench is not None:
+                _log_wrench(rec, "/predicted/tcp/sensor/wrench" if tcp else
+                            "/wrench/arrows/wrench", replay.wrench[i])
+            if replay.tactile is not None:
+                _log_tactile(rec, replay.tactile[i])
             for name, values in replay.metrics.items():
                 if np.isfinite(values[i]):
                     rec.log(f"/metrics/{name}", rr.Scalars(float(values[i])))

@@ -161,20 +161,24 @@ def _write_replays(model: UNIC, method: str, frames: FrameSet, shown: dict[str, 
                                          subset.has_contact))
         offsets = raw.contact_offsets
         annotation = [raw.contact_values[offsets[i]:offsets[i + 1]] for i in range(len(raw))]
-        wrench = np.where(raw.present["wrench"][:, None], raw.values["wrench"], np.nan)
-        tactile = np.where(raw.present["tactile"][:, None, None, None, None],
-                           raw.values["tactile"], np.nan)
-        tcp = (np.where(raw.present["tcp_pose"][:, None], raw.values["tcp_pose"], np.nan)
-               if "tcp_pose" in raw.values else None)
         replay = EpisodeReplay(
             episode_id=episode, method=method, time_ns=raw.time_ns, points=raw.values["points"],
             predicted=out.numpy(), truth=subset.labels.numpy(), annotation=annotation,
-            wrench=wrench, tactile=tactile,
-            metrics={m.name: values[m.name] for m in METRICS if m.accuracy}, tcp_pose=tcp,
-            ft_mount=ft_mount)
+            wrench=_nan_where_missing(raw, "wrench"), tactile=_nan_where_missing(raw, "tactile"),
+            metrics={m.name: values[m.name] for m in METRICS if m.accuracy},
+            tcp_pose=_nan_where_missing(raw, "tcp_pose"), ft_mount=ft_mount)
         name = f"{file_component(method)}-{file_component(episode)}.rrd"  # ids may hold '/'
         written.append(write_replay(folder / name, replay))
     return written
+
+
+def _nan_where_missing(raw: FrameArrays, name: str) -> np.ndarray | None:
+    """The stored values of modality ``name`` (F, ...), NaN in the frames that lack it; None
+    when the store has no such modality (a rig without gels, or without the TCP pose)."""
+    if name not in raw.values:
+        return None
+    values = raw.values[name]
+    return np.where(raw.present[name].reshape(-1, *[1] * (values.ndim - 1)), values, np.nan)
 
 
 def curves(runs: Sequence[Run]) -> pl.DataFrame:
@@ -203,12 +207,15 @@ def _protocol(run: Run) -> dict[str, int]:
             "last_k": run.protocol["val_last_k"]}
 
 
-def _complete_frame(frames: FrameSet) -> dict[str, np.ndarray]:
-    """The first validation frame with every modality present: the one inference is timed on."""
-    complete = np.flatnonzero(np.logical_and.reduce([p.numpy() for p in frames.present.values()]))
+def _complete_frame(frames: FrameSet, modalities: Sequence[str]) -> dict[str, np.ndarray]:
+    """The first validation frame with every one of ``modalities`` (a model's) present: the
+    one inference is timed on. Modalities the model does not use may be missing."""
+    present = [frames.present[m].numpy() for m in modalities if m in frames.present]
+    complete = np.flatnonzero(np.logical_and.reduce(present))
     if not len(complete):
-        raise DataError("no validation frame has every modality present to time inference on")
-    return {k: v[complete[0]].numpy() for k, v in frames.inputs.items()}
+        raise DataError(f"no validation frame has every modality of the model "
+                        f"({', '.join(modalities)}) present to time inference on")
+    return {m: frames.inputs[m][complete[0]].numpy() for m in modalities}
 
 
 def evaluate_runs(runs: str | Path, out: str | Path, store_path: str | Path | None = None,
@@ -254,8 +261,8 @@ def evaluate_runs(runs: str | Path, out: str | Path, store_path: str | Path | No
         tables.append(_tagged(evaluate_grid(model, val), run, "final"))
         if run.method not in timed:  # one timing per method: the weights do not change it
             estimator = ContactEstimator(model, torch_device)
-            timings.append(time_conditions(estimator, _complete_frame(val), run.method,
-                                           timing_passes))
+            frame = _complete_frame(val, model.cfg.modalities)
+            timings.append(time_conditions(estimator, frame, run.method, timing_passes))
             timed.add(run.method)
             if run.method in replay_methods and not model.head.produces_map:
                 skipped[run.method] = NO_MAP

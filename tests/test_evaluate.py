@@ -195,16 +195,39 @@ def _copy(runs: Path, tmp_path: Path) -> Path:
     return dst
 
 
-def test_inference_is_timed_on_a_frame_with_every_modality(tiny_store):
+def test_inference_is_timed_on_a_frame_with_every_modality_of_the_model(tiny_store):
     val = load_validation(open_store(tiny_store), load_train_config("tiny").labels)
-    complete = np.flatnonzero(np.logical_and.reduce([p.numpy() for p in val.present.values()]))
+    paper = ("points", "rotation", "wrench", "tactile")
+    complete = np.flatnonzero(np.logical_and.reduce([val.present[m].numpy() for m in paper]))
     first, second = complete[:2]
     val.present["rotation"][first] = False  # it lost its rotation: a zero quaternion
-    frame = _complete_frame(val)
+    frame = _complete_frame(val, paper)
     np.testing.assert_array_equal(frame["rotation"], val.inputs["rotation"][second].numpy())
+    assert set(frame) == set(paper)
+    val.present["tcp_pose"][:] = False  # a rig without a calibrated TCP pose
+    val.present["tactile"][:] = False  # nor gels: a visual model is still timed
+    assert set(_complete_frame(val, ("points", "rotation"))) == {"points", "rotation"}
     val.present["wrench"][:] = False
-    with pytest.raises(DataError, match="no validation frame has every modality"):
-        _complete_frame(val)
+    with pytest.raises(DataError, match=r"no validation frame has every modality of the model "
+                                        r"\(points, rotation, wrench\) present"):
+        _complete_frame(val, ("points", "rotation", "wrench"))
+
+
+def test_runs_on_a_store_without_gels_are_evaluated_and_replayed(tiny_recording, tmp_path):
+    from ingest import ingest, load_ingest_config
+    from unic.train import train_runs
+
+    inputs = ["points", "rotation", "wrench"]
+    store = tmp_path / "no-gels"  # a rig without tactile sensors (nor a calibrated TCP pose)
+    assert ingest([tiny_recording], store, load_ingest_config(overrides={"modalities": inputs}),
+                  workers=1).ok
+    cfg = load_train_config("tiny", overrides={"debug": True, "model": {"modalities": inputs}})
+    train_runs(store, ["unic"], [0], tmp_path / "runs", cfg)
+    out = evaluate_runs(tmp_path / "runs", tmp_path / "res", timing_passes=1)
+    evaluation = json.loads((out / "evaluation.json").read_text())
+    assert evaluation["replays"] and not evaluation["replays_skipped"]
+    timing = pl.read_parquet(out / "timing.parquet")
+    assert set(timing["condition"]) == {"all", "no_rotation", "no_wrench", "no_wrench_tactile"}
 
 
 def test_evaluate_options_are_checked(debug_runs, tmp_path):

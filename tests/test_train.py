@@ -182,6 +182,9 @@ def test_config_errors_name_the_problem(tiny_store, tmp_path):
         load_train_config(overrides=parse_overrides(["model.mask_ratio=1.5"]))
     with pytest.raises(ConfigError, match="unknown method 'gpt'"):
         train_runs(tiny_store, ["gpt"], [0], tmp_path, TINY)
+    with pytest.raises(ConfigError, match=r"^seed -1 is outside 0 to 2\^63 - 1$"):
+        train_runs(tiny_store, ["visual"], [0, -1], tmp_path, TINY)
+    assert not any(tmp_path.iterdir())  # refused before any run folder was made
     assert parse_overrides(["model.width=32", "device=cpu", "betas=[0.9, 0.95]"]) == \
         {"model": {"width": 32}, "device": "cpu", "betas": [0.9, 0.95]}
     with pytest.raises(ConfigError, match="'model' was already set to a value"):

@@ -47,6 +47,7 @@ from torch import Tensor
 
 from store.atomic import write_json_atomic, write_parquet_atomic
 from store.config import config_diff, to_dict
+from store.contract import MAX_SEED
 from store.errors import CheckpointError, ConfigError
 from store.preprocess import Preprocess
 from store.provenance import provenance
@@ -411,8 +412,9 @@ def train_runs(store: str | Path | Any, methods: Sequence[str], seeds: Sequence[
     """Train every method of ``methods`` with every seed of ``seeds`` into ``out``.
 
     ``store`` is a store folder (opened with ``store.open_store``) or an opened store.
-    ``resume`` continues runs that have a checkpoint (a finished run is not trained again);
-    without it, an existing run folder is a :class:`ConfigError`; a run trained so far on
+    A seed outside 0 to 2^63 - 1 is a :class:`ConfigError`, raised before anything is
+    written. ``resume`` continues runs that have a checkpoint (a finished run is not trained
+    again); without it, an existing run folder is a :class:`ConfigError`; a run trained so far on
     another store version is refused unless ``allow_new_data`` (then both are recorded in
     its ``config.json`` and checkpoint: ``store.earlier``). ``progress(steps done,
     steps in all, text)`` is called after every step (rank 0). Each epoch's loss and each
@@ -424,6 +426,9 @@ def train_runs(store: str | Path | Any, methods: Sequence[str], seeds: Sequence[
         for key in shadowed(config, method):
             log.warning("method %s sets %s itself; the protocol's value does not apply to it",
                         method, key)
+    bad = [s for s in seeds if not 0 <= s <= MAX_SEED]
+    if bad:  # a seed no generator takes fails before any run folder is made
+        raise ConfigError(f"seed {bad[0]} is outside 0 to 2^63 - 1")
     device = resolve_device(config.device)
     world = _Dist.from_env(device)
     if config.threads:

@@ -125,6 +125,23 @@ def test_resume_refuses_another_config(runs, tiny_store):
         train_runs(tiny_store, ["unic"], [0], out, other, resume=True)
 
 
+def test_every_run_is_checked_before_any_trains(tiny_store, tmp_path):
+    debug = load_train_config("tiny", overrides={"debug": True})
+    out = tmp_path / "runs"
+    train_runs(tiny_store, ["visual"], [0], out, debug)
+    with pytest.raises(ConfigError, match=r"visual/seed0: run exists; resume it"):
+        train_runs(tiny_store, ["unic", "visual"], [0], out, debug)
+    other = load_train_config("tiny", overrides={"debug": True, "lr": 1e-3})
+    with pytest.raises(CheckpointError, match=r"visual/seed0/checkpoint.safetensors: "
+                                              r"checkpoint is of another config"):
+        train_runs(tiny_store, ["unic", "visual"], [0], out, other, resume=True)
+    with pytest.raises(ConfigError, match=r"^seed 1 is given twice$"):
+        train_runs(tiny_store, ["unic"], [1, 2, 1], out, debug)
+    with pytest.raises(ConfigError, match=r"^method unic is given twice$"):
+        train_runs(tiny_store, ["unic", "unic"], [1], out, debug)
+    assert [p.name for p in out.iterdir() if p.is_dir()] == ["visual"]  # nothing else trained
+
+
 def test_finished_run_resumes_to_its_result(runs, tiny_store):
     out, results = runs
     elsewhere = load_train_config("tiny", overrides={"device": "cpu", "threads": 1,

@@ -51,7 +51,13 @@ from store.contract import MAX_SEED
 from store.errors import CheckpointError, ConfigError
 from store.preprocess import Preprocess
 from store.provenance import provenance
-from unic.checkpoint import CHECKPOINT, load_state, read_checkpoint, write_checkpoint
+from unic.checkpoint import (
+    CHECKPOINT,
+    Checkpoint,
+    load_state,
+    read_checkpoint,
+    write_checkpoint,
+)
 from unic.config import TrainConfig, resolve, shadowed
 from unic.data import Batch, FrameSet, augment, load_frames
 from unic.device import resolve_device
@@ -273,16 +279,15 @@ def _summary(folder: Path, k: int) -> pl.DataFrame:
 
 
 def _train_one(store_path: Path, store: Any, data: FrameSet, evals: _EvalSets, method: str,
-               seed: int, out: Path, config: TrainConfig, resume: bool, world: _Dist,
+               seed: int, out: Path, config: TrainConfig, world: _Dist,
                device: torch.device, bar: Callable[[int, str | None], None],
-               on_epoch: Callable[[EpochEvent], None] | None,
-               allow_new_data: bool = False) -> RunResult:
+               on_epoch: Callable[[EpochEvent], None] | None) -> RunResult:
+    """Train (or resume, as :func:`_check_runs` allowed) one run; its result."""
     cfg = resolve(config, method)
     folder = run_dir(out, method, seed)
-    resolved = {"method": method, "seed": seed, "config": to_dict(cfg)}
+    resolved = _resolved(config, method, seed)
     meta = {**resolved, "shapes": {k: list(v) for k, v in store.shapes.items()},
-            "store": {"path": str(store_path), "version": store.version,
-                      "created": store.meta.get("created")},
+            "store": _store_entry(store_path, store),
             "preprocess": to_dict(Preprocess.from_meta(store.meta, f"{store_path} dataset.json"))}
     torch.manual_seed(seed)
     model = UNIC(cfg.model, store.shapes)
@@ -290,13 +295,9 @@ def _train_one(store_path: Path, store: Any, data: FrameSet, evals: _EvalSets, m
     model.to(device)
     optimizer = make_optimizer(model, cfg)
     start = 0
-    if (folder / CHECKPOINT).exists():
-        if not resume:
-            raise ConfigError(f"{folder}: run exists; resume it (--resume) or choose another "
-                              "--out")
+    if (folder / CHECKPOINT).exists():  # resumable: checked by _check_runs
         start, before = _restore(folder / CHECKPOINT, resolved, model, optimizer, device)
-        meta["store"] = _resumed_store(folder, before.get("store"), meta["store"],
-                                       allow_new_data)
+        meta["store"] = _resumed_store(folder, before.get("store"), meta["store"])
     if world.main and start >= cfg.epochs:  # finished: keep the record of what trained it
         log.info("%s seed %d: finished (%d epochs) in %s", method, seed, cfg.epochs, folder)
     elif world.main:
@@ -338,22 +339,64 @@ def _steps(cfg: TrainConfig, frames: int) -> int:
     return min(per_epoch, DEBUG_STEPS) if cfg.debug else per_epoch
 
 
-def _resumed_store(folder: Path, old: dict[str, Any] | None, new: dict[str, Any],
-                   allow_new_data: bool) -> dict[str, Any]:
-    """The ``store`` entry of a resumed run: the store version it trained on so far must be
-    the one opened now (same number and creation time), unless ``allow_new_data``: then the
-    run continues on the new version and lists the earlier ones under ``earlier``."""
+def _resolved(config: TrainConfig, method: str, seed: int) -> dict[str, Any]:
+    """What identifies a run's training: method, seed and resolved config (a resumed
+    checkpoint must match it)."""
+    return {"method": method, "seed": seed, "config": to_dict(resolve(config, method))}
+
+
+def _store_entry(store_path: Path, store: Any) -> dict[str, Any]:
+    """The ``store`` entry of a run: path, version number and the version's creation time
+    (which tell two stores of the same number apart)."""
+    return {"path": str(store_path), "version": store.version,
+            "created": store.meta.get("created")}
+
+
+def _same_store(old: dict[str, Any], new: dict[str, Any]) -> bool:
+    """Whether a run's recorded store entry ``old`` is the version ``new`` (same number and
+    creation time; the number alone for a run recorded before the time was)."""
+    return (old.get("version"), old.get("created")) == (new["version"], new["created"]) or (
+        "created" not in old and old.get("version") == new["version"])
+
+
+def _check_runs(out: Path, methods: Sequence[str], seeds: Sequence[int],
+                config: TrainConfig, store: dict[str, Any], resume: bool,
+                allow_new_data: bool) -> None:
+    """Refuse, before any run trains, what would stop one of them later: a method or seed
+    given twice, an existing run without ``resume``, a checkpoint of another config
+    (:class:`CheckpointError`), or one trained on another version of ``store`` (the store
+    entry opened now) unless ``allow_new_data``."""
+    for what, given in (("method", methods), ("seed", seeds)):
+        twice = [v for i, v in enumerate(given) if v in given[:i]]
+        if twice:
+            raise ConfigError(f"{what} {twice[0]} is given twice")
+    for method in methods:
+        for seed in seeds:
+            folder = run_dir(out, method, seed)
+            if not (folder / CHECKPOINT).exists():
+                continue
+            if not resume:
+                raise ConfigError(f"{folder}: run exists; resume it (--resume) or choose "
+                                  "another --out")
+            old = _resumable(folder / CHECKPOINT, _resolved(config, method, seed)).meta.get(
+                "store") or {}
+            if old and not _same_store(old, store) and not allow_new_data:
+                raise ConfigError(
+                    f"{folder}: run was trained on store version {old.get('version')} "
+                    f"({old.get('path')}), the store is now at version {store['version']} "
+                    f"({store['path']}); resume with --allow-new-data to continue on the new "
+                    "version (both recorded), or train into another --out")
+
+
+def _resumed_store(folder: Path, old: dict[str, Any] | None, new: dict[str, Any]
+                   ) -> dict[str, Any]:
+    """The ``store`` entry of a resumed run (checked by :func:`_check_runs`): the new one;
+    where the run trained so far on another version, with that one listed under
+    ``earlier``."""
     old = old or {}
     earlier = list(old.get("earlier", []))
-    same = (old.get("version"), old.get("created")) == (new["version"], new["created"]) or (
-        "created" not in old and old.get("version") == new["version"])
-    if same or not old:
+    if not old or _same_store(old, new):
         return {**new, "earlier": earlier} if earlier else new
-    if not allow_new_data:
-        raise ConfigError(f"{folder}: run was trained on store version {old.get('version')} "
-                          f"({old.get('path')}), the store is now at version {new['version']} "
-                          f"({new['path']}); resume with --allow-new-data to continue on the "
-                          "new version (both recorded), or train into another --out")
     log.warning("%s: resumed on store version %s (trained on version %s so far)", folder,
                 new["version"], old.get("version"))
     earlier.append({k: old.get(k) for k in ("path", "version", "created")})
@@ -366,18 +409,9 @@ def _restore(path: Path, resolved: dict[str, Any], model: UNIC,
     """Load checkpoint ``path`` into ``model`` and ``optimizer``; returns its epoch and the
     checkpoint's metadata.
 
-    Refuses a checkpoint of another method, seed or config, naming the differing keys; how
-    the run executes (``EXECUTION_KEYS``) may change.
+    Refuses a checkpoint of another method, seed or config (:func:`_resumable`).
     """
-    ckpt = read_checkpoint(path)
-    found = {"method": ckpt.meta.get("method"), "seed": ckpt.meta.get("seed"),
-             "config": to_dict(ckpt.train_config())}
-    diff = [k for k in config_diff(resolved, found)
-            if k.removeprefix("config.") not in EXECUTION_KEYS]
-    if diff:
-        raise CheckpointError(f"{path}: checkpoint is of another config (differs in "
-                              f"{', '.join(diff)}); resume it with the config it trained "
-                              "with, or train into another --out")
+    ckpt = _resumable(path, resolved)
     load_state(model, ckpt.section("model"), path)
     state: dict[int, dict[str, Tensor]] = {}
     try:
@@ -389,6 +423,22 @@ def _restore(path: Path, resolved: dict[str, Any], model: UNIC,
     except (KeyError, ValueError, TypeError) as exc:
         raise CheckpointError(f"{path}: no usable optimiser state to resume from ({exc!r})"
                               ) from None
+
+
+def _resumable(path: Path, resolved: dict[str, Any]) -> Checkpoint:
+    """Checkpoint ``path``, refused (:class:`CheckpointError`) when of another method, seed or
+    config than ``resolved`` (see :func:`_resolved`), naming the differing keys; how the run
+    executes (``EXECUTION_KEYS``) may change."""
+    ckpt = read_checkpoint(path)
+    found = {"method": ckpt.meta.get("method"), "seed": ckpt.meta.get("seed"),
+             "config": to_dict(ckpt.train_config())}
+    diff = [k for k in config_diff(resolved, found)
+            if k.removeprefix("config.") not in EXECUTION_KEYS]
+    if diff:
+        raise CheckpointError(f"{path}: checkpoint is of another config (differs in "
+                              f"{', '.join(diff)}); resume it with the config it trained "
+                              "with, or train into another --out")
+    return ckpt
 
 
 def _stepper(progress: Progress | None, total: int) -> Callable[[int, str | None], None]:
@@ -456,6 +506,8 @@ def _train_all(store: str | Path | Any, methods: Sequence[str], seeds: Sequence[
 
         store = open_store(store)
     store_path, opened = Path(store.path), store
+    _check_runs(Path(out), methods, seeds, config, _store_entry(store_path, opened), resume,
+                allow_new_data)
     data = load_frames(opened, "train", config.labels,
                        [resolve(config, m).model for m in methods])
     if len(data) < world.world:
@@ -482,8 +534,7 @@ def _train_all(store: str | Path | Any, methods: Sequence[str], seeds: Sequence[
     for method in methods:
         for seed in seeds:
             results.append(_train_one(store_path, opened, data, evals, method, seed,
-                                      Path(out), config, resume, world, device, bar, report,
-                                      allow_new_data))
+                                      Path(out), config, world, device, bar, report))
     return results if world.main else []
 
 

@@ -189,10 +189,29 @@ def test_mean_pooling_before_the_last_layer_is_the_mean_of_the_point_features(di
 
 
 @pytest.mark.parametrize("bad", [{"width": 30, "heads": 4}, {"mask_ratio": 1.0},
-                                 {"modalities": ("rotation",)}, {"modalities": ("points", "x")}])
+                                 {"modalities": ("rotation",)}, {"modalities": ("points", "x")},
+                                 {"width": 8192, "heads": 4}, {"tactile_layers": -1},
+                                 {"pointnet": ()}, {"head_hidden": (64,) * 17}])
 def test_invalid_model_configs_are_refused(bad):
     with pytest.raises(ValueError):
         ModelConfig(**bad)
+
+
+def test_a_model_without_gel_transformer_layers_trains_into_a_checkpoint_that_loads(tmp_path):
+    # tactile_layers = 0 is a valid config; the checkpoint reader takes its limits from the
+    # same table (unic.model.SIZE_LIMITS), so such a run can be loaded and evaluated.
+    from store.config import to_dict
+    from unic.checkpoint import build_model, read_checkpoint, write_checkpoint
+
+    cfg = TrainConfig(model=ModelConfig(tactile_layers=0))
+    model = UNIC(cfg.model, SHAPES).eval()
+    path = tmp_path / "checkpoint.safetensors"
+    write_checkpoint(path, model, {"method": "unic", "seed": 0, "config": to_dict(cfg),
+                                   "shapes": {k: list(v) for k, v in SHAPES.items()}})
+    loaded = build_model(read_checkpoint(path)).eval()
+    x = frames(2)
+    with torch.no_grad():
+        torch.testing.assert_close(run(loaded, x), run(model, x))
 
 
 def test_modality_dropout_masks_whole_modalities_but_never_the_cloud():

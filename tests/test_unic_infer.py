@@ -185,11 +185,11 @@ def _set_model(key: str, value):
 
 
 @pytest.mark.parametrize(("key", "value", "problem"), [
-    ("width", 1_000_000_000, "model.width = 1000000000 is outside 1 to 4096"),
-    ("tokens", 10**7, "model.tokens = 10000000 is outside 1 to 1024"),
-    ("trunk_layers", 10**6, "model.trunk_layers = 1000000 is outside 1 to 64"),
-    ("pointnet", [64, 10**8], "model.pointnet = (64, 100000000) is outside 1 to 4096"),
-    ("head_hidden", [64] * 1000, "model.head_hidden = (64, 64"),
+    ("width", 1_000_000_000, "model: width = 1000000000 is outside 1 to 4096"),
+    ("tokens", 10**7, "model: tokens = 10000000 is outside 1 to 1024"),
+    ("trunk_layers", 10**6, "model: trunk_layers = 1000000 is outside 1 to 64"),
+    ("pointnet", [64, 10**8], "model: pointnet = (64, 100000000) is outside 1 to 4096"),
+    ("head_hidden", [64] * 1000, "model: head_hidden = (64, 64"),
 ])
 def test_declared_model_sizes_are_checked_before_anything_is_built(run, tmp_path, key, value,
                                                                    problem, monkeypatch):
@@ -198,7 +198,8 @@ def test_declared_model_sizes_are_checked_before_anything_is_built(run, tmp_path
     built = []
     monkeypatch.setattr(unic.checkpoint, "UNIC", lambda *a: built.append(a))
     path = _with_meta(run, tmp_path, _set_model(key, value))
-    with pytest.raises(CheckpointError, match=re.escape(f"{path}: {problem}")):
+    with pytest.raises(CheckpointError, match=re.escape(f"{path}: config unreadable ({path} "
+                                                        f"config: {problem}")):
         ContactEstimator.load(path)
     assert not built  # refused before any model (meta device included) was made
 

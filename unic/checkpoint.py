@@ -8,8 +8,9 @@ are JSON under the safetensors metadata key ``unic``. One file, published atomic
 
 A checkpoint may come from anyone, so reading one trusts nothing in it: its JSON header is
 refused past :data:`MAX_HEADER_BYTES` or :data:`MAX_DEPTH` levels of nesting, and before a
-model is built its declared sizes are checked against :data:`MODEL_LIMITS` and the shape
-table against :data:`MAX_SHAPE_ELEMENTS`; then the model is built on PyTorch's ``meta``
+model is built its declared sizes are checked (by the config itself, against
+:data:`unic.model.SIZE_LIMITS`, as in training) and the shape table against
+:data:`MAX_SHAPE_ELEMENTS`; then the model is built on PyTorch's ``meta``
 device (no memory) and its tensor shapes compared with the checkpoint's own, so that nothing
 is allocated for a model the file does not hold.
 """
@@ -35,7 +36,7 @@ from unic.config import TrainConfig
 from unic.model import UNIC, ModelConfig
 
 __all__ = ["CHECKPOINT", "FORMAT", "LEGACY", "MAX_DEPTH", "MAX_HEADER_BYTES",
-           "MAX_SHAPE_ELEMENTS", "MODEL_LIMITS", "Checkpoint", "build_model", "check_sizes",
+           "MAX_SHAPE_ELEMENTS", "Checkpoint", "build_model", "check_sizes",
            "load_state", "read_checkpoint", "write_checkpoint"]
 
 FORMAT = "unic.checkpoint/1"
@@ -46,13 +47,6 @@ MAX_HEADER_BYTES = 1 << 20
 """Largest JSON header of a checkpoint (a real one is a few kB)."""
 MAX_DEPTH = 16
 """Deepest nesting of the JSON header (a real one has 4 levels)."""
-MODEL_LIMITS: dict[str, int] = {
-    "width": 4096, "tokens": 1024, "heads": 64, "trunk_layers": 64, "mlp_ratio": 16,
-    "pointnet": 4096, "state_hidden": 8192, "tactile_patch": 64, "tactile_width": 4096,
-    "tactile_layers": 64, "head_hidden": 8192, "regression_points": 8192,
-}
-"""Largest value of each size of ``ModelConfig`` a checkpoint may declare (for a tuple, of
-each entry; at most 16 entries), far above any real model (the paper's width is 64)."""
 MAX_SHAPE_ELEMENTS = 1 << 22
 """Largest per-frame element count of one entry of a checkpoint's shape table."""
 
@@ -185,8 +179,8 @@ def build_model(ckpt: Checkpoint, expected: ModelConfig | None = None) -> UNIC:
         if diff:
             raise CheckpointError(f"{ckpt.path}: checkpoint is of another architecture "
                                   f"(differs in model.{', model.'.join(diff)})")
-    shapes = ckpt.shapes()
-    check_sizes(cfg, shapes, ckpt.path)
+    shapes = ckpt.shapes()  # the config's sizes were checked as it was read
+    check_sizes(shapes, ckpt.path)
     state = ckpt.section("model")
     try:
         with torch.device("meta"):  # shapes only: nothing allocated yet
@@ -198,14 +192,9 @@ def build_model(ckpt: Checkpoint, expected: ModelConfig | None = None) -> UNIC:
     return model
 
 
-def check_sizes(cfg: ModelConfig, shapes: Mapping[str, tuple[int, ...]], source: Path) -> None:
-    """Refuse (:class:`CheckpointError`) a declared model size beyond :data:`MODEL_LIMITS`
-    or a shape-table entry beyond :data:`MAX_SHAPE_ELEMENTS`, before anything is built."""
-    for key, limit in MODEL_LIMITS.items():
-        value = getattr(cfg, key)
-        values = value if isinstance(value, tuple) else (value,)
-        if len(values) > 16 or any(not 0 < v <= limit for v in values):
-            raise CheckpointError(f"{source}: model.{key} = {value} is outside 1 to {limit}")
+def check_sizes(shapes: Mapping[str, tuple[int, ...]], source: Path) -> None:
+    """Refuse (:class:`CheckpointError`) a shape-table entry beyond
+    :data:`MAX_SHAPE_ELEMENTS`, before anything is built."""
     for name, shape in shapes.items():
         count = 1
         for n in shape:

@@ -38,10 +38,24 @@ from store.modalities import REFERENCE, modality
 from unic.heads import head_class
 from unic.layers import Block, Normalize, farthest_points, mlp
 
-__all__ = ["ENCODERS", "PAPER_MODALITIES", "UNIC", "ModelConfig", "group_points"]
+__all__ = ["ENCODERS", "MAX_SIZE_ENTRIES", "PAPER_MODALITIES", "SIZE_LIMITS", "UNIC",
+           "ModelConfig", "group_points"]
 
 PAPER_MODALITIES: tuple[str, ...] = ("points", "rotation", "wrench", "tactile")
 """The paper's modalities, in token order: the default of :attr:`ModelConfig.modalities`."""
+SIZE_LIMITS: dict[str, tuple[int, int]] = {
+    "width": (1, 4096), "tokens": (1, 1024), "heads": (1, 64), "trunk_layers": (1, 64),
+    "mlp_ratio": (1, 16), "pointnet": (1, 4096), "state_hidden": (1, 8192),
+    "tactile_patch": (1, 64), "tactile_width": (1, 4096), "tactile_layers": (0, 64),
+    "head_hidden": (1, 8192), "regression_points": (1, 8192),
+}
+"""Least and largest value of each size of :class:`ModelConfig` (for a tuple, of each entry),
+checked by the config itself, so by training and by every checkpoint read alike. The largest
+are far above any real model (the paper's width is 64): a checkpoint may come from anyone,
+and its sizes are refused before anything is built. ``tactile_layers`` may be 0 (the gel
+patches projected to tokens without a transformer layer)."""
+MAX_SIZE_ENTRIES = 16
+"""Most entries of a tuple size (``pointnet``, ``head_hidden``)."""
 
 
 @dataclass(frozen=True)
@@ -112,13 +126,14 @@ class ModelConfig:
             raise ValueError("patch_threshold must lie in [-1, 1), contact_distance be >= 0")
         if self.tcp_aux < 0:
             raise ValueError(f"tcp_aux must be >= 0, got {self.tcp_aux}")
-        positive = ("width", "tokens", "heads", "trunk_layers", "mlp_ratio", "state_hidden",
-                    "tactile_patch", "tactile_width", "regression_points")
-        for name in positive:
-            if getattr(self, name) < 1:
-                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
-        if not self.pointnet or not self.head_hidden or min(self.pointnet + self.head_hidden) < 1:
-            raise ValueError("pointnet and head_hidden need at least one positive width")
+        for name, (least, most) in SIZE_LIMITS.items():
+            value = getattr(self, name)
+            values = value if isinstance(value, tuple) else (value,)
+            if not 0 < len(values) <= MAX_SIZE_ENTRIES or any(
+                    not least <= v <= most for v in values):
+                raise ValueError(f"{name} = {value} is outside {least} to {most}"
+                                 + (f" (or not 1 to {MAX_SIZE_ENTRIES} entries)"
+                                    if isinstance(value, tuple) else ""))
 
 
 def group_points(xyz: Tensor, groups: int,

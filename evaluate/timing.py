@@ -3,7 +3,8 @@
 Each condition is timed through the inference API a robot program calls
 (:class:`unic.infer.ContactEstimator`, its default backend), batch 1 and 1,024 points already
 sampled (the model's time, as Table V), as the mean of ``passes`` forward passes after
-warm-up; the device is recorded by name.
+warm-up; the device is recorded by name, with the threads a frame ran on
+(:attr:`~unic.infer.ContactEstimator.frame_threads`).
 """
 
 from __future__ import annotations
@@ -60,6 +61,6 @@ def time_conditions(estimator: ContactEstimator, frame: dict[str, np.ndarray], m
             _sync(device)
             times.append(time.perf_counter() - start)
         ms = np.array(times) * 1e3
-        rows.append((method, cond.name, name, torch.get_num_threads(),
+        rows.append((method, cond.name, name, estimator.frame_threads,
                      len(frame["points"]), passes, float(ms.mean()), float(ms.std())))
     return pl.DataFrame(rows, schema=TIMING_SCHEMA, orient="row")

@@ -213,6 +213,23 @@ def test_inference_is_timed_on_a_frame_with_every_modality_of_the_model(tiny_sto
         _complete_frame(val, ("points", "rotation", "wrench"))
 
 
+def test_timing_records_the_threads_a_frame_ran_on(est, tiny_store):
+    import torch
+
+    from evaluate.timing import time_conditions
+
+    val = load_validation(open_store(tiny_store), load_train_config("tiny").labels)
+    frame = _complete_frame(val, est.modalities)
+    before = torch.get_num_threads()
+    torch.set_num_threads(2)  # torch's count is not the one-thread session's of a frame
+    try:
+        rows = time_conditions(est, frame, "unic", passes=1)
+    finally:
+        torch.set_num_threads(before)
+    assert est.backend == "onnx" and rows["threads"].to_list() == [est.threads] * len(rows) == \
+        [1] * len(rows)
+
+
 def test_runs_on_a_store_without_gels_are_evaluated_and_replayed(tiny_recording, tmp_path):
     from ingest import ingest, load_ingest_config
     from unic.train import train_runs

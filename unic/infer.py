@@ -135,6 +135,12 @@ class ContactEstimator:
         """The modalities the model uses (others given to :meth:`predict` are ignored)."""
         return self.model.cfg.modalities
 
+    @property
+    def frame_threads(self) -> int:
+        """CPU threads one frame's forward pass runs on: ``threads`` in the ONNX backend's
+        session of batch 1, torch's thread count in the other backends."""
+        return self.threads if self.backend == "onnx" else torch.get_num_threads()
+
     def missing_sets(self) -> list[tuple[str, ...]]:
         """Every set of missing modalities a frame can have (the cloud is never missing): what
         to :meth:`warm_up` for a stream whose sensors may drop out."""

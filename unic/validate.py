@@ -2,8 +2,10 @@
 
 Training validates with :func:`evaluate_grid` and ``unic evaluate`` reuses it;
 :func:`evaluate_frames` gives the same metrics per frame, :func:`predict` the raw maps. A
-condition removes modalities from every frame (their tokens become the mask token, on top of
-what the store marks missing); a condition that removes nothing the model uses is skipped (the
+condition removes modalities from every frame, on top of what the store marks missing: they
+are missing as the model's ``missing`` says (their tokens become the mask token, or, for the
+zero-filled baselines, ``missing = "zeros"``, the encoder sees a raw input of zeros); a
+condition that removes nothing the model uses is skipped (the
 visual baseline has no tactile or force-torque to remove: the paper's "-").
 """
 

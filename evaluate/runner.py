@@ -110,12 +110,17 @@ def find_runs(runs: str | Path) -> list[Run]:
 def open_runs_store(found: Sequence[Run], store_path: str | Path | None = None
                     ) -> tuple[Store, LabelConfig]:
     """The store the runs of :func:`find_runs` were trained on (or ``store_path``, which must
-    be that version) and the labels they were trained with."""
+    be that version: the same number and creation time, as training tells versions apart;
+    the number alone for runs recorded without the time) and the labels they were trained
+    with."""
     trained_on = found[0].store
     store = open_store(store_path or trained_on["path"])
-    if store.version != trained_on["version"]:
-        raise DataError(f"{store.path}: store version {store.version}, but the runs were "
-                        f"trained on version {trained_on['version']} of {trained_on['path']}")
+    created = store.meta.get("created")
+    if (store.version, created) != (trained_on["version"], trained_on.get("created", created)):
+        raise DataError(f"{store.path}: store version {store.version} created {created}, but "
+                        f"the runs in {found[0].folder.parent.parent} were trained on version "
+                        f"{trained_on['version']} created {trained_on.get('created')} of "
+                        f"{trained_on['path']}")
     return store, from_mapping(LabelConfig, found[0].labels, "run labels")
 
 

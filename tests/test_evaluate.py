@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 import shutil
 import subprocess
 import sys
@@ -276,8 +277,26 @@ def test_a_store_of_another_version_is_refused(debug_runs, tiny_store, tmp_path,
     (tmp_path / "extra").mkdir()
     synthetic_episode(tmp_path / "extra", "extra-episode")
     assert ingest([tmp_path / "extra"], other, load_ingest_config(), workers=1).changed
-    with pytest.raises(DataError, match="store version 2, but the runs were trained on version 1"):
+    with pytest.raises(DataError, match=r"store version 2 created .*, but the runs in .* were "
+                                        r"trained on version 1 created "):
         evaluate_runs(debug_runs, tmp_path / "res", store_path=other, timing_passes=1)
+
+
+def test_another_store_at_the_same_version_is_refused(debug_runs, tmp_path, synthetic_episode):
+    from ingest import ingest, load_ingest_config
+
+    (tmp_path / "logs").mkdir()
+    for name in ("seen-a", "seen-b", "seen-c"):
+        synthetic_episode(tmp_path / "logs", name)
+    other = tmp_path / "store"  # version 1 too, but another store
+    assert ingest([tmp_path / "logs"], other, load_ingest_config(), workers=1).version == 1
+    trained = json.loads((debug_runs / "unic" / "seed0" / "config.json").read_text())["store"]
+    with pytest.raises(DataError, match=rf"^{re.escape(str(other))}.*: store version 1 created "
+                                        rf".*, but the runs in {re.escape(str(debug_runs))} were "
+                                        rf"trained on version 1 created "
+                                        rf"{re.escape(trained['created'])} of "):
+        evaluate_runs(debug_runs, tmp_path / "res", store_path=other, timing_passes=1)
+    assert not (tmp_path / "res").exists()
 
 
 def test_conditions_follow_the_methods_inputs(debug_runs):

@@ -2,7 +2,8 @@
 
 One ``.rrd`` per episode, with a default blueprint: on the left the cloud coloured by the
 predicted affordance above the cloud coloured by the true affordance, each with its contact
-patch (points with affordance > 0) and the annotated points; on the right the wrench as arrows
+patch (predicted: points above the model's ``patch_threshold``, as scoring and inference
+decide; true: points of positive label) and the annotated points; on the right the wrench as arrows
 in the sensor frame, force and torque as two plots, both gels' marker fields as 2-D arrows,
 and the per-frame metrics. Timelines: ``frame`` (index in the episode) and ``sensor_time``
 (the cloud's header stamp).
@@ -53,6 +54,7 @@ class EpisodeReplay:
     metrics: dict[str, np.ndarray]  # name -> (F,), NaN where undefined
     tcp_pose: np.ndarray | None = None  # (F, 7) TCP in the camera frame (m, x y z w); NaN missing
     ft_mount: Mount = FT_MOUNT  # the F/T sensor in the TCP frame (the store's ingest config)
+    patch_threshold: float = 0.0  # the predicted patch: affordance above it (the model's)
 
 
 def view_coordinates(frame_id: str) -> rr.ViewCoordinates:
@@ -99,9 +101,10 @@ def _blueprint(with_tcp: bool) -> rrb.Blueprint:
 
 
 def _log_cloud(rec: rr.RecordingStream, root: str, points: np.ndarray, affordance: np.ndarray,
-               annotation: np.ndarray) -> None:
+               annotation: np.ndarray, threshold: float) -> None:
+    """The cloud coloured by ``affordance``, its patch (above ``threshold``), the annotation."""
     log_affordance(rec, f"{root}/cloud", points, affordance)
-    patch = points[affordance > 0]
+    patch = points[affordance > threshold]
     rec.log(f"{root}/patch", rr.Points3D(patch, colors=[255, 40, 40], radii=0.004))
     rec.log(f"{root}/annotation", rr.Points3D(annotation, colors=[40, 220, 40], radii=0.005))
 
@@ -172,8 +175,9 @@ def write_replay(path: str | Path, replay: EpisodeReplay) -> Path:
             rec.set_time("frame", sequence=i)
             rec.set_time("sensor_time", timestamp=np.datetime64(int(replay.time_ns[i]), "ns"))
             _log_cloud(rec, "/predicted", replay.points[i], replay.predicted[i],
-                       replay.annotation[i])
-            _log_cloud(rec, "/true", replay.points[i], replay.truth[i], replay.annotation[i])
+                       replay.annotation[i], replay.patch_threshold)
+            _log_cloud(rec, "/true", replay.points[i], replay.truth[i], replay.annotation[i],
+                       0.0)  # the labels' patch: positive label (unic.labels)
             if tcp:
                 _log_tcp(rec, replay.tcp_pose[i])
             if replay.wrench is not None:

@@ -171,7 +171,8 @@ def _write_replays(model: UNIC, method: str, frames: FrameSet, shown: dict[str, 
             predicted=out.numpy(), truth=subset.labels.numpy(), annotation=annotation,
             wrench=_nan_where_missing(raw, "wrench"), tactile=_nan_where_missing(raw, "tactile"),
             metrics={m.name: values[m.name] for m in METRICS if m.accuracy},
-            tcp_pose=_nan_where_missing(raw, "tcp_pose"), ft_mount=ft_mount)
+            tcp_pose=_nan_where_missing(raw, "tcp_pose"), ft_mount=ft_mount,
+            patch_threshold=model.cfg.patch_threshold)
         name = f"{file_component(method)}-{file_component(episode)}.rrd"  # ids may hold '/'
         written.append(write_replay(folder / name, replay))
     return written

@@ -178,6 +178,26 @@ def test_replays_draw_the_wrench_where_the_stores_rig_mounts_its_sensor(results,
     np.testing.assert_allclose(placed["quaternion"], mount.rotation, atol=1e-7)
 
 
+def test_the_replayed_patch_follows_the_models_patch_threshold(tiny_store, tmp_path):
+    store = open_store(tiny_store)
+    f = store.frames(episodes=[store.episodes["episode_id"][0]])
+    predicted = np.full(f.values["points"].shape[:2], 0.3, np.float32)  # (F, M)
+    predicted[:, :5] = 0.8  # five points above a threshold of 0.5
+
+    def patch_sizes(threshold: float) -> list[int]:
+        replay = EpisodeReplay("ep", "unic", f.time_ns, f.values["points"], predicted,
+                               -np.ones_like(predicted), [np.zeros((0, 3))] * len(f),
+                               f.values["wrench"], f.values["tactile"], {},
+                               patch_threshold=threshold)
+        path = write_replay(tmp_path / f"t{threshold}.rrd", replay)
+        return [len(p) for chunk in RrdReader(path).stream()
+                if chunk.entity_path == "/predicted/patch"
+                for p in chunk.to_record_batch().column("Points3D:positions")]
+
+    assert patch_sizes(0.5) == [5] * len(f)
+    assert patch_sizes(0.0) == [f.values["points"].shape[1]] * len(f)
+
+
 def test_a_method_without_a_map_has_no_replay_and_says_why(results):
     summary = json.loads((results / "evaluation.json").read_text())
     assert summary["replays_skipped"] == {"e2e": NO_MAP}

@@ -195,6 +195,21 @@ def test_frames_faster_than_the_model_are_dropped_and_counted(est, tiny_recordin
 
 
 
+def test_a_fault_before_serving_leaves_no_file_beside_the_output(est, tiny_recording,
+                                                                 tmp_path, monkeypatch):
+    cfg = load_ingest_config()
+    out = tmp_path / "predictions.mcap"
+    source = ReplaySource(_recording(tiny_recording), cfg, speed=0.0)
+
+    def interrupted(missing_sets) -> None:  # Ctrl-C during the warm-up
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(est, "warm_up", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        run_live(est, source, [McapSink(out, {})], cfg, LiveConfig())
+    assert list(tmp_path.iterdir()) == []  # neither the output nor its temporary file
+
+
 def test_live_synchronises_with_each_streams_ingest_policy(tiny_recording, tmp_path):
     config = tmp_path / "policies.toml"
     # linear needs a sample on each side within the tolerance: at least one period (10 Hz)

@@ -653,11 +653,14 @@ class FrameQueue:
 
 
 class Sink(Protocol):
-    """Where predictions go: ``write`` one frame's, ``close`` at the end."""
+    """Where predictions go: ``write`` one frame's, ``close`` at the end (also after an
+    error while serving: what was served is kept), ``abort`` when serving never started."""
 
     def write(self, frame: Frame, pred: Prediction, frame_id: str, log_ns: int) -> None: ...
 
     def close(self) -> None: ...
+
+    def abort(self) -> None: ...
 
 
 class McapSink:
@@ -685,6 +688,10 @@ class McapSink:
 
     def close(self) -> None:
         self.file.close()
+
+    def abort(self) -> None:
+        """Drop the file: nothing is left beside its path."""
+        self.file.abort()
 
 
 class RerunSink:
@@ -729,6 +736,8 @@ class RerunSink:
     def close(self) -> None:
         self.rec.flush()
         self.rec.disconnect()
+
+    abort = close  # a stream cannot be taken back; nothing was logged to it yet
 
 
 @dataclass
@@ -834,14 +843,21 @@ def run_live(estimator: ContactEstimator, source: Source, sinks: Sequence[Sink],
 
     The source is read in a thread of its own and synchronised and queued in another; the
     model serves in the calling thread. ``transform`` (4, 4) maps the predictions from the
-    cloud's frame to ``frame_id``. The sinks are closed at the end. Every set of missing
-    modalities is prepared first (a sensor may drop out mid-stream).
+    cloud's frame to ``frame_id``. The sinks are closed at the end, also when serving ends
+    with an error (the frames served before it are kept); a fault before serving starts
+    (preparing the model or the synchronisation, Ctrl-C there) aborts them, leaving no file.
+    Every set of missing modalities is prepared first (a sensor may drop out mid-stream).
     """
     report = LiveReport()
-    if transform is not None:
-        transform = rigid_transform(transform)  # checked once, not on every frame
-    estimator.warm_up(estimator.missing_sets())
-    sync = Synchroniser(cfg, estimator.modalities, round(live.max_wait_ms * 1e6))
+    try:
+        if transform is not None:
+            transform = rigid_transform(transform)  # checked once, not on every frame
+        estimator.warm_up(estimator.missing_sets())
+        sync = Synchroniser(cfg, estimator.modalities, round(live.max_wait_ms * 1e6))
+    except BaseException:
+        for sink in sinks:
+            sink.abort()
+        raise
     queue = FrameQueue(live.queue, drop=source.speed > 0)
 
     def publish(frames: list[Frame]) -> None:

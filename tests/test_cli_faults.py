@@ -85,10 +85,20 @@ def test_unseen_only_store_has_no_train_split(stores, tmp_path):
 
 
 def test_runs_scored_on_a_store_without_validation(stores, debug_runs, tmp_path):
-    # The runs' store and the one-episode store are both at version 1: --store is accepted,
-    # and its empty validation split is the fault.
-    assert_one_line_error(unic("evaluate", str(debug_runs), "--out", str(tmp_path / "res"),
-                               "--store", str(stores["one"])), 1,
+    from store import open_store
+
+    # A run whose record says it trained on the one-episode store (a store is refused by
+    # evaluate unless it is the runs' version, by number and creation time): the store's
+    # empty validation split is the fault.
+    one = open_store(stores["one"])
+    runs = tmp_path / "runs"
+    shutil.copytree(debug_runs / "unic" / "seed0", runs / "unic" / "seed0")
+    meta_path = runs / "unic" / "seed0" / "config.json"
+    meta = json.loads(meta_path.read_text())
+    meta["store"] = {"path": str(one.path), "version": one.version,
+                     "created": one.meta.get("created")}
+    meta_path.write_text(json.dumps(meta))
+    assert_one_line_error(unic("evaluate", str(runs), "--out", str(tmp_path / "res")), 1,
                           str(stores["one"]), "the val split has no frames")
 
 

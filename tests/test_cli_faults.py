@@ -141,10 +141,25 @@ def test_no_contact_store_trains_evaluates_and_reports(stores, tmp_path):
 
 
 def test_a_fault_after_the_work_began_ends_the_run_log(tiny_store, debug_runs, tmp_path):
+    from safetensors import safe_open
+    from safetensors.torch import load_file, save_file
+
     runs = tmp_path / "runs"
     shutil.copytree(debug_runs / "unic" / "seed0", runs / "unic" / "seed0")
-    assert_one_line_error(unic("train", "--store", str(tiny_store), "--out", str(runs),
-                               "--method", "unic", "--debug"), 2, "run exists", "--resume")
+    train = ["train", "--store", str(tiny_store), "--out", str(runs), "--method", "unic",
+             "--preset", "tiny", "--debug"]
+    # refused before the work began (every run is checked first): no log is started
+    assert_one_line_error(unic(*train), 2, "run exists", "--resume")
+    assert not (runs / "train.log").exists()
+    # an optimiser state that does not fit the model is met once the work has begun
+    ckpt = runs / "unic" / "seed0" / "checkpoint.safetensors"
+    with safe_open(ckpt, "pt") as f:
+        meta = f.metadata()
+    tensors = load_file(ckpt)
+    header = json.loads(meta["unic"])
+    header["optimizer"] = []
+    save_file(tensors, ckpt, metadata={**meta, "unic": json.dumps(header)})
+    assert_one_line_error(unic(*train, "--resume"), 1, str(ckpt), "no usable optimiser state")
     log = (runs / "train.log").read_text().splitlines()
     assert log[0].startswith("# unic train --store") and "train frames" in log[1]
-    assert " ERROR " in log[-1] and log[-1].endswith("choose another --out")
+    assert " ERROR " in log[-1] and "no usable optimiser state" in log[-1]

@@ -28,7 +28,7 @@ from store.config import from_mapping
 from store.contract import Mount
 from store.errors import ConfigError, DataError
 from store.provenance import provenance
-from store.reader import FrameArrays, Store
+from store.reader import FrameArrays, Store, same_version, version_entry
 from store.schema import METRICS, OBJECT_SETS, SUBSETS
 from unic.checkpoint import CHECKPOINT, build_model, read_checkpoint
 from unic.data import FrameSet
@@ -115,9 +115,10 @@ def open_runs_store(found: Sequence[Run], store_path: str | Path | None = None
     with."""
     trained_on = found[0].store
     store = open_store(store_path or trained_on["path"])
-    created = store.meta.get("created")
-    if (store.version, created) != (trained_on["version"], trained_on.get("created", created)):
-        raise DataError(f"{store.path}: store version {store.version} created {created}, but "
+    opened = version_entry(store)
+    if not same_version(trained_on, opened):
+        raise DataError(f"{store.path}: store version {store.version} created "
+                        f"{opened['created']}, but "
                         f"the runs in {found[0].folder.parent.parent} were trained on version "
                         f"{trained_on['version']} created {trained_on.get('created')} of "
                         f"{trained_on['path']}")

@@ -8,9 +8,10 @@ piece without nulls (otherwise one copy, with missing values set to zero).
 
 from __future__ import annotations
 
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import polars as pl
@@ -27,7 +28,7 @@ from store.tables import Layout
 from store.writer import CURRENT, version_dirs
 
 __all__ = ["FrameArrays", "Store", "check_intact", "chunk_tables", "frame_arrays_from_table",
-           "open_store", "verify_store"]
+           "open_store", "same_version", "verify_store", "version_entry"]
 
 
 @dataclass
@@ -142,6 +143,22 @@ class Store:
 
     def __repr__(self) -> str:
         return f"Store({str(self.path)!r}, version={self.version}, episodes={len(self.episodes)})"
+
+
+def version_entry(store: Store) -> dict[str, Any]:
+    """What a run records of the store version it used: its path, number and creation time
+    (the number alone does not tell two stores apart)."""
+    return {"path": str(store.path), "version": store.version,
+            "created": store.meta.get("created")}
+
+
+def same_version(recorded: Mapping[str, Any], entry: Mapping[str, Any]) -> bool:
+    """Whether a run's ``recorded`` store entry names the version of ``entry``
+    (:func:`version_entry`): the same number and creation time; the number alone for a run
+    recorded before the time was kept."""
+    if "created" not in recorded:
+        return recorded.get("version") == entry["version"]
+    return (recorded.get("version"), recorded["created"]) == (entry["version"], entry["created"])
 
 
 def chunk_tables(folder: Path, episodes: pl.DataFrame,

@@ -51,6 +51,7 @@ from store.contract import MAX_SEED
 from store.errors import CheckpointError, ConfigError
 from store.preprocess import Preprocess
 from store.provenance import provenance
+from store.reader import same_version, version_entry
 from unic.checkpoint import (
     CHECKPOINT,
     Checkpoint,
@@ -287,7 +288,7 @@ def _train_one(store_path: Path, store: Any, data: FrameSet, evals: _EvalSets, m
     folder = run_dir(out, method, seed)
     resolved = _resolved(config, method, seed)
     meta = {**resolved, "shapes": {k: list(v) for k, v in store.shapes.items()},
-            "store": _store_entry(store_path, store),
+            "store": version_entry(store),
             "preprocess": to_dict(Preprocess.from_meta(store.meta, f"{store_path} dataset.json"))}
     torch.manual_seed(seed)
     model = UNIC(cfg.model, store.shapes)
@@ -345,20 +346,6 @@ def _resolved(config: TrainConfig, method: str, seed: int) -> dict[str, Any]:
     return {"method": method, "seed": seed, "config": to_dict(resolve(config, method))}
 
 
-def _store_entry(store_path: Path, store: Any) -> dict[str, Any]:
-    """The ``store`` entry of a run: path, version number and the version's creation time
-    (which tell two stores of the same number apart)."""
-    return {"path": str(store_path), "version": store.version,
-            "created": store.meta.get("created")}
-
-
-def _same_store(old: dict[str, Any], new: dict[str, Any]) -> bool:
-    """Whether a run's recorded store entry ``old`` is the version ``new`` (same number and
-    creation time; the number alone for a run recorded before the time was)."""
-    return (old.get("version"), old.get("created")) == (new["version"], new["created"]) or (
-        "created" not in old and old.get("version") == new["version"])
-
-
 def _check_runs(out: Path, methods: Sequence[str], seeds: Sequence[int],
                 config: TrainConfig, store: dict[str, Any], resume: bool,
                 allow_new_data: bool) -> None:
@@ -380,7 +367,7 @@ def _check_runs(out: Path, methods: Sequence[str], seeds: Sequence[int],
                                   "another --out")
             old = _resumable(folder / CHECKPOINT, _resolved(config, method, seed)).meta.get(
                 "store") or {}
-            if old and not _same_store(old, store) and not allow_new_data:
+            if old and not same_version(old, store) and not allow_new_data:
                 raise ConfigError(
                     f"{folder}: run was trained on store version {old.get('version')} "
                     f"({old.get('path')}), the store is now at version {store['version']} "
@@ -395,7 +382,7 @@ def _resumed_store(folder: Path, old: dict[str, Any] | None, new: dict[str, Any]
     ``earlier``."""
     old = old or {}
     earlier = list(old.get("earlier", []))
-    if not old or _same_store(old, new):
+    if not old or same_version(old, new):
         return {**new, "earlier": earlier} if earlier else new
     log.warning("%s: resumed on store version %s (trained on version %s so far)", folder,
                 new["version"], old.get("version"))
@@ -506,7 +493,7 @@ def _train_all(store: str | Path | Any, methods: Sequence[str], seeds: Sequence[
 
         store = open_store(store)
     store_path, opened = Path(store.path), store
-    _check_runs(Path(out), methods, seeds, config, _store_entry(store_path, opened), resume,
+    _check_runs(Path(out), methods, seeds, config, version_entry(opened), resume,
                 allow_new_data)
     data = load_frames(opened, "train", config.labels,
                        [resolve(config, m).model for m in methods])

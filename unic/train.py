@@ -282,8 +282,10 @@ def _summary(folder: Path, k: int) -> pl.DataFrame:
 def _train_one(store_path: Path, store: Any, data: FrameSet, evals: _EvalSets, method: str,
                seed: int, out: Path, config: TrainConfig, world: _Dist,
                device: torch.device, bar: Callable[[int, str | None], None],
-               on_epoch: Callable[[EpochEvent], None] | None) -> RunResult:
-    """Train (or resume, as :func:`_check_runs` allowed) one run; its result."""
+               on_epoch: Callable[[EpochEvent], None] | None,
+               ckpt: Checkpoint | None) -> RunResult:
+    """Train one run, or resume it from ``ckpt`` (its checkpoint, as :func:`_check_runs`
+    checked it); its result."""
     cfg = resolve(config, method)
     folder = run_dir(out, method, seed)
     resolved = _resolved(config, method, seed)
@@ -296,8 +298,8 @@ def _train_one(store_path: Path, store: Any, data: FrameSet, evals: _EvalSets, m
     model.to(device)
     optimizer = make_optimizer(model, cfg)
     start = 0
-    if (folder / CHECKPOINT).exists():  # resumable: checked by _check_runs
-        start, before = _restore(folder / CHECKPOINT, resolved, model, optimizer, device)
+    if ckpt is not None:
+        start, before = _restore(ckpt, model, optimizer, device)
         meta["store"] = _resumed_store(folder, before.get("store"), meta["store"])
     if world.main and start >= cfg.epochs:  # finished: keep the record of what trained it
         log.info("%s seed %d: finished (%d epochs) in %s", method, seed, cfg.epochs, folder)
@@ -348,15 +350,17 @@ def _resolved(config: TrainConfig, method: str, seed: int) -> dict[str, Any]:
 
 def _check_runs(out: Path, methods: Sequence[str], seeds: Sequence[int],
                 config: TrainConfig, store: dict[str, Any], resume: bool,
-                allow_new_data: bool) -> None:
+                allow_new_data: bool) -> dict[Path, Checkpoint]:
     """Refuse, before any run trains, what would stop one of them later: a method or seed
     given twice, an existing run without ``resume``, a checkpoint of another config
     (:class:`CheckpointError`), or one trained on another version of ``store`` (the store
-    entry opened now) unless ``allow_new_data``."""
+    entry opened now) unless ``allow_new_data``. Returns the checkpoints of the runs to
+    resume, by run folder, read once."""
     for what, given in (("method", methods), ("seed", seeds)):
         twice = [v for i, v in enumerate(given) if v in given[:i]]
         if twice:
             raise ConfigError(f"{what} {twice[0]} is given twice")
+    checked: dict[Path, Checkpoint] = {}
     for method in methods:
         for seed in seeds:
             folder = run_dir(out, method, seed)
@@ -365,14 +369,15 @@ def _check_runs(out: Path, methods: Sequence[str], seeds: Sequence[int],
             if not resume:
                 raise ConfigError(f"{folder}: run exists; resume it (--resume) or choose "
                                   "another --out")
-            old = _resumable(folder / CHECKPOINT, _resolved(config, method, seed)).meta.get(
-                "store") or {}
+            checked[folder] = _resumable(folder / CHECKPOINT, _resolved(config, method, seed))
+            old = checked[folder].meta.get("store") or {}
             if old and not same_version(old, store) and not allow_new_data:
                 raise ConfigError(
                     f"{folder}: run was trained on store version {old.get('version')} "
                     f"({old.get('path')}), the store is now at version {store['version']} "
                     f"({store['path']}); resume with --allow-new-data to continue on the new "
                     "version (both recorded), or train into another --out")
+    return checked
 
 
 def _resumed_store(folder: Path, old: dict[str, Any] | None, new: dict[str, Any]
@@ -390,15 +395,11 @@ def _resumed_store(folder: Path, old: dict[str, Any] | None, new: dict[str, Any]
     return {**new, "earlier": earlier}
 
 
-def _restore(path: Path, resolved: dict[str, Any], model: UNIC,
-             optimizer: torch.optim.Optimizer, device: torch.device
-             ) -> tuple[int, dict[str, Any]]:
-    """Load checkpoint ``path`` into ``model`` and ``optimizer``; returns its epoch and the
-    checkpoint's metadata.
-
-    Refuses a checkpoint of another method, seed or config (:func:`_resumable`).
-    """
-    ckpt = _resumable(path, resolved)
+def _restore(ckpt: Checkpoint, model: UNIC, optimizer: torch.optim.Optimizer,
+             device: torch.device) -> tuple[int, dict[str, Any]]:
+    """Load checkpoint ``ckpt`` (of this run's config: :func:`_resumable`) into ``model`` and
+    ``optimizer``; returns its epoch and the checkpoint's metadata."""
+    path = ckpt.path
     load_state(model, ckpt.section("model"), path)
     state: dict[int, dict[str, Tensor]] = {}
     try:
@@ -493,8 +494,8 @@ def _train_all(store: str | Path | Any, methods: Sequence[str], seeds: Sequence[
 
         store = open_store(store)
     store_path, opened = Path(store.path), store
-    _check_runs(Path(out), methods, seeds, config, version_entry(opened), resume,
-                allow_new_data)
+    resumed = _check_runs(Path(out), methods, seeds, config, version_entry(opened), resume,
+                          allow_new_data)
     data = load_frames(opened, "train", config.labels,
                        [resolve(config, m).model for m in methods])
     if len(data) < world.world:
@@ -521,7 +522,8 @@ def _train_all(store: str | Path | Any, methods: Sequence[str], seeds: Sequence[
     for method in methods:
         for seed in seeds:
             results.append(_train_one(store_path, opened, data, evals, method, seed,
-                                      Path(out), config, world, device, bar, report))
+                                      Path(out), config, world, device, bar, report,
+                                      resumed.get(run_dir(out, method, seed))))
     return results if world.main else []
 
 

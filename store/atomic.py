@@ -17,8 +17,8 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-__all__ = ["TMP_PREFIX", "atomic_file", "file_component", "temp_final", "temp_sibling",
-           "write_json_atomic", "write_parquet_atomic", "write_text_atomic"]
+__all__ = ["TMP_PREFIX", "atomic_file", "file_component", "publish", "temp_final",
+           "temp_sibling", "write_json_atomic", "write_parquet_atomic", "write_text_atomic"]
 
 TMP_PREFIX = ".tmp-"
 """Temporary outputs are hidden (this prefix) and end in ``.part``: no glob for the final
@@ -59,6 +59,13 @@ def temp_final(temp: Path) -> str | None:
     return match["final"] if match else None
 
 
+def publish(tmp: Path, final: Path) -> None:
+    """Give the written temporary ``tmp`` its ``final`` name: fsync it, then rename it."""
+    with tmp.open("rb") as fh:
+        os.fsync(fh.fileno())
+    tmp.replace(final)
+
+
 @contextlib.contextmanager
 def atomic_file(final: str | Path) -> Iterator[Path]:
     """Yield a temporary path beside ``final``; on success fsync it and rename it to ``final``."""
@@ -66,9 +73,7 @@ def atomic_file(final: str | Path) -> Iterator[Path]:
     tmp = temp_sibling(final)
     try:
         yield tmp
-        with tmp.open("rb") as fh:
-            os.fsync(fh.fileno())
-        tmp.replace(final)
+        publish(tmp, final)
     finally:
         tmp.unlink(missing_ok=True)
 

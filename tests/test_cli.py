@@ -78,6 +78,8 @@ def test_expected_faults_are_one_line_errors(tmp_path, tiny_store):
         assert_one_line_error(unic("view", str(replay)), 2, "no display", "unic view --web")
     assert_one_line_error(unic("live", str(tmp_path), str(notes), "--frame-id", "base_link"), 2,
                           "--transform and --frame-id go together")
+    assert_one_line_error(unic("live", str(tmp_path), "--viewer", "--rrd", "x.rrd"), 2,
+                          "--rrd saves the Rerun stream instead of a viewer")
     assert_one_line_error(unic("live", str(tmp_path), "--speed", "-1"), 2, "speed >= 0")
     assert_one_line_error(unic("train", "--store", str(tiny_store), "--out", str(tmp_path),
                                "--method", "magic"), 2, "unknown method 'magic'")

@@ -141,6 +141,8 @@ def test_live_follows_a_growing_mcap_file(est, tiny_recording, tiny_store, tmp_p
     assert served_at[0] < finished[0]  # predictions came while the file was being written
     assert report.frames == len(stored) and report.rejected == 0
     assert report.served + report.dropped == report.frames
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["growing.mcap", "live.rrd",
+                                                         "predictions.mcap"]  # no temporary
     stamps = [stamp_ns(m) for m in _decoded(out)[TOPICS["patch"]]]
     assert len(stamps) == report.served and set(stamps) <= set(stored.time_ns.tolist())
     rows: dict[str, int] = {}
@@ -205,9 +207,10 @@ def test_a_fault_before_serving_leaves_no_file_beside_the_output(est, tiny_recor
         raise KeyboardInterrupt
 
     monkeypatch.setattr(est, "warm_up", interrupted)
+    sinks = [McapSink(out, {}), RerunSink(save=tmp_path / "live.rrd")]
     with pytest.raises(KeyboardInterrupt):
-        run_live(est, source, [McapSink(out, {})], cfg, LiveConfig())
-    assert list(tmp_path.iterdir()) == []  # neither the output nor its temporary file
+        run_live(est, source, sinks, cfg, LiveConfig())
+    assert list(tmp_path.iterdir()) == []  # neither output nor a temporary file of either
 
 
 def test_live_synchronises_with_each_streams_ingest_policy(tiny_recording, tmp_path):

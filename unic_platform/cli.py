@@ -562,6 +562,9 @@ def live(
                                     "idle_s": idle}, "options")
     if (transform is None) != (frame_id is None):
         raise ConfigError("--transform and --frame-id go together")
+    if rrd is not None and (viewer or web):
+        raise ConfigError("--rrd saves the Rerun stream instead of a viewer: give it without "
+                          "--viewer and --web")
     matrix = None
     if transform is not None:
         try:

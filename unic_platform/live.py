@@ -61,6 +61,7 @@ from ingest.sync import resample
 from ingest.tf import TF_TYPE, TransformTree
 from record.annotation import recording_stem
 from record.writer import McapFile, point_stamped, pointcloud2
+from store.atomic import publish, temp_sibling
 from store.contract import EPISODE_METADATA, TACTILE_ENCODING
 from store.errors import ConfigError, DataError
 from store.modalities import REFERENCE, modality
@@ -715,8 +716,10 @@ class RerunSink:
             self.rec.connect_grpc(url, default_blueprint=blueprint)
         elif viewer:
             self.rec.spawn(default_blueprint=blueprint)
-        elif save is not None:
-            self.rec.save(save, default_blueprint=blueprint)
+        self.save, self.temp = save, None
+        if url is None and not viewer and save is not None:
+            self.temp = temp_sibling(save)  # renamed to ``save`` by close, dropped by abort
+            self.rec.save(self.temp, default_blueprint=blueprint)
         self.frame_id = ""
 
     def write(self, frame: Frame, pred: Prediction, frame_id: str, log_ns: int) -> None:
@@ -735,9 +738,16 @@ class RerunSink:
 
     def close(self) -> None:
         self.rec.flush()
-        self.rec.disconnect()
+        self.rec.disconnect()  # closes the file sink, if any
+        if self.temp is not None:
+            publish(self.temp, self.save)
 
-    abort = close  # a stream cannot be taken back; nothing was logged to it yet
+    def abort(self) -> None:
+        """End the stream; a file being saved is removed (a live stream cannot be taken back,
+        but nothing was logged to it yet)."""
+        self.rec.disconnect()
+        if self.temp is not None:
+            self.temp.unlink(missing_ok=True)
 
 
 @dataclass

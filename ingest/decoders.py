@@ -29,6 +29,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from ingest.tf import has_direction
 from store.contract import TACTILE_ENCODING
 
 if TYPE_CHECKING:
@@ -148,10 +149,9 @@ def canonical_quaternion(q: Any) -> np.ndarray:
     """A quaternion (x, y, z, w) as float32, normalised and with w >= 0 (q and -q are the same
     rotation); NaN where it has no direction. ``q`` is an object with x, y, z, w or (4,)."""
     q = _vector(q, "xyzw")
-    norm = np.linalg.norm(q)
-    if not np.isfinite(norm) or norm < 1e-9:
+    if not has_direction(q):
         return np.full(4, np.nan, np.float32)
-    q = q / norm
+    q = q / np.linalg.norm(q)
     return (q if q[3] >= 0 else -q).astype(np.float32)
 
 

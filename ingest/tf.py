@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
-__all__ = ["TF_TYPE", "Edge", "TransformTree", "same_frame"]
+__all__ = ["TF_TYPE", "Edge", "TransformTree", "has_direction", "same_frame"]
 
 TF_TYPE = "tf2_msgs/msg/TFMessage"
 
@@ -53,6 +53,13 @@ class Edge:
         return rotation, translation, ok
 
 
+def has_direction(q: np.ndarray) -> bool:
+    """Whether the quaternion ``q`` (4,) is a rotation: a finite norm of at least 1e-9 (a zero
+    or non-finite one has no direction to normalise)."""
+    norm = np.linalg.norm(q)
+    return bool(np.isfinite(norm) and norm >= 1e-9)
+
+
 class TransformTree:
     """Every TF edge of a log, from its ``tf2_msgs/TFMessage`` messages."""
 
@@ -73,8 +80,7 @@ class TransformTree:
             q, p = tr.transform.rotation, tr.transform.translation
             quat = np.array([q.x, q.y, q.z, q.w], float)
             position = np.array([p.x, p.y, p.z], float)
-            norm = np.linalg.norm(quat)
-            if not (np.isfinite(norm) and norm >= 1e-9 and np.isfinite(position).all()):
+            if not (has_direction(quat) and np.isfinite(position).all()):
                 self._invalid[key] += 1
                 continue
             self._samples[key].append((stamp, quat, position))

@@ -21,10 +21,10 @@ import numpy as np
 from ingest.annotate import check_annotation, probe
 from ingest.config import IngestConfig
 from ingest.decoders import Context, decoder
-from ingest.episode import episode_info, measure, message_stamps, transform_tree
+from ingest.episode import episode_identity, measure, message_stamps, transform_tree
 from ingest.reader import Recording, read_recording
 from ingest.sources import Source
-from record.annotation import ContactAnnotation, recording_stem, sidecar_path, write_annotation
+from record.annotation import ContactAnnotation, sidecar_path, write_annotation
 from store.contract import ANNOTATION_SUFFIX, check_labels
 from store.errors import ConfigError, DataError
 from store.modalities import REFERENCE
@@ -107,8 +107,8 @@ def load_cloud(source: Source, cfg: IngestConfig, frame: int = 0) -> EpisodeClou
     if not len(xyz):
         raise DataError(f"{source.name}: cloud {frame} has no point inside the crop box")
     rgb = _colours(msg)
-    info = episode_info(rec)
-    return EpisodeCloud(source, info.episode_id if info else _episode_id(source), frame,
+    episode_id, info = episode_identity(rec, source.cut.episode_id if source.cut else None)
+    return EpisodeCloud(source, episode_id, frame,
                         int(stamps[order[frame]]), str(msg.header.frame_id),
                         xyz, None if rgb is None else rgb[keep], rec,
                         info is not None and info.camera == "moving")
@@ -119,11 +119,6 @@ def _points_only(cfg: IngestConfig) -> IngestConfig:
     return replace(cfg, modalities=(REFERENCE,), required=(REFERENCE,), transforms={},
                    fields={k: v for k, v in cfg.fields.items() if k == REFERENCE},
                    sync=replace(cfg.sync, streams={}))
-
-
-def _episode_id(source: Source) -> str:
-    """The episode id of a recording without ``unic.episode`` metadata (as ingest names it)."""
-    return source.cut.episode_id if source.cut is not None else recording_stem(source.path)
 
 
 def _colours(msg: Any) -> np.ndarray | None:

@@ -38,7 +38,7 @@ from store.modalities import REFERENCE
 from store.preprocess import crop, frame_rng, sample
 from store.tables import EpisodeFrames
 
-__all__ = ["MAX_STAMP_NS", "RATE_WARNING", "EpisodeResult", "episode_info", "measure",
+__all__ = ["MAX_STAMP_NS", "RATE_WARNING", "EpisodeResult", "episode_identity", "measure",
            "message_stamps", "process_recording", "synced_columns", "tf_values",
            "transform_tree"]
 
@@ -84,8 +84,7 @@ def process_recording(path: str, kind: str, cfg: IngestConfig, episode_id: str |
     Raises :class:`DataError` (one line naming the file) for a file-level fault.
     """
     rec = read_recording(Path(path), kind, cfg, start_ns, end_ns, tf=probe is not None)
-    info = episode_info(rec) if episode_id is None else None
-    episode_id = episode_id or (info.episode_id if info else recording_stem(path))
+    episode_id, info = episode_identity(rec, episode_id)
     frames, quality = _cloud_frames(rec, episode_id, cfg)
     shapes: dict[str, tuple[int, ...]] = {}
     warnings: list[str] = list(rec.warnings)
@@ -175,16 +174,21 @@ def _to_frame(points: np.ndarray, frame: str, cloud_frame: str, tree: TransformT
     return rotation[0].apply(points) + translation[0]
 
 
-def episode_info(rec: Recording) -> EpisodeInfo | None:
-    """The recording's ``unic.episode`` metadata, where it has a record (never for a cut of a
-    session log: the manifest names its episode); an invalid record is a :class:`DataError`
-    naming the file. Ingest's and the annotation tool's reading."""
+def episode_identity(rec: Recording, cut_id: str | None = None
+                     ) -> tuple[str, EpisodeInfo | None]:
+    """The episode's id and its ``unic.episode`` metadata: ``cut_id`` where a session log's
+    manifest names the episode (a cut has no metadata of its own), else the metadata
+    record's id, else the file's stem. An invalid record is a :class:`DataError` naming the
+    file. Ingest's and the annotation tool's one reading."""
+    if cut_id is not None:
+        return cut_id, None
     if rec.metadata is None:
-        return None
+        return recording_stem(rec.path), None
     try:
-        return EpisodeInfo.from_metadata(rec.metadata)
+        info = EpisodeInfo.from_metadata(rec.metadata)
     except (KeyError, TypeError, ValueError) as exc:
         raise DataError(f"{rec.path}: invalid unic.episode metadata ({exc})") from None
+    return info.episode_id, info
 
 
 _FOREIGN = (ValueError, AttributeError, TypeError, KeyError, IndexError)

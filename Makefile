@@ -7,7 +7,7 @@ setup:
 demo: setup
 	.venv/bin/unic demo --out demo-out
 
-lint:
+lint: setup
 	.venv/bin/ruff check .
 
 test: setup lint

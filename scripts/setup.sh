@@ -18,8 +18,19 @@ if [ ${#missing[@]} -gt 0 ]; then
   $sudo apt-get install -y -qq "${missing[@]}"
 fi
 
+# Python 3.11 or newer (pyproject's requires-python): $PYTHON when set, else python3.11, else
+# python3. A .venv of an older Python (made before it was installed) is made again.
+new_enough() { "$1" -c 'import sys; sys.exit(sys.version_info < (3, 11))' 2>/dev/null; }
 python="${PYTHON:-python3.11}"
-command -v "$python" >/dev/null 2>&1 || python=python3
+if [ -z "${PYTHON:-}" ] && ! command -v "$python" >/dev/null 2>&1; then python=python3; fi
+if ! new_enough "$python"; then
+  echo "error: $python is not Python 3.11 or newer (set PYTHON to one)" >&2
+  exit 1
+fi
+if [ -x .venv/bin/python ] && ! new_enough .venv/bin/python; then
+  echo "setup: .venv holds an older Python; making it again with $python"
+  rm -rf .venv
+fi
 if [ ! -x .venv/bin/python ]; then
   "$python" -m venv .venv
 fi

@@ -5,8 +5,8 @@ from __future__ import annotations
 from collections.abc import Callable, Iterable
 from pathlib import Path
 
-from store.atomic import atomic_file, write_text_atomic
-from store.errors import ConfigError
+from store.atomic import atomic_file
+from store.errors import ConfigError, DataError
 
 from .document import build_report
 from .model import Report
@@ -32,7 +32,8 @@ def render_report(results: str | Path, out: str | Path,
     written atomically. Returns the written paths, figure last.
 
     Raises :class:`store.errors.DataError` for a results folder that cannot be reported
-    (missing files, mixed runs) and :class:`store.errors.ConfigError` for an unknown format.
+    (missing files, mixed runs) or an ``out`` that cannot be written (a file, no
+    permission), and :class:`store.errors.ConfigError` for an unknown format.
     """
     formats = tuple(dict.fromkeys(formats))  # keep order, drop repeats
     unknown = [f for f in formats if f not in RENDERERS]
@@ -41,16 +42,17 @@ def render_report(results: str | Path, out: str | Path,
                           f"{', '.join(FORMATS)}" if unknown else "no report format given")
     report = build_report(load_results(results))
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    written = []
-    for fmt in formats:
-        path = out / f"report.{fmt}"
-        write_text_atomic(path, RENDERERS[fmt](report))
-        written.append(path)
+    # Every file is rendered before any is written: a renderer's fault leaves the folder as
+    # it was, never a mix of old and new outputs.
+    files: dict[Path, bytes] = {out / f"report.{fmt}": RENDERERS[fmt](report).encode()
+                                for fmt in formats}
     if {"md", "tex"} & set(formats):
-        for figure in report.figures:
-            path = out / figure.filename
+        files.update((out / figure.filename, figure.png) for figure in report.figures)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        for path, data in files.items():
             with atomic_file(path) as tmp:
-                tmp.write_bytes(figure.png)
-            written.append(path)
-    return written
+                tmp.write_bytes(data)
+    except OSError as exc:
+        raise DataError(f"cannot write the report to {out}: {exc.strerror or exc}") from exc
+    return list(files)

@@ -10,7 +10,8 @@ from __future__ import annotations
 
 import json
 import math
-from collections.abc import Iterable, Mapping
+import reprlib
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -158,17 +159,17 @@ def load_results(folder: str | Path) -> Results:
 
 
 def _read_signal(path: Path) -> dict[str, Any] | None:
-    """``bench.signal_information``'s JSON, checked for the rows the report shows."""
+    """``bench.signal_information``'s JSON, checked for the fields the report shows."""
     if not path.is_file():
         return None
-    try:
-        data = json.loads(path.read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise DataError(f"{path} is not valid JSON ({exc})") from exc
-    keys = ("target", "inputs", "train_mm", "seen_mm", "unseen_mm")
-    if not isinstance(data, dict) or not isinstance(data.get("rows"), list) or not all(
-            isinstance(r, dict) and all(k in r for k in keys) for r in data["rows"]):
-        raise DataError(f"{path}: expected an object with rows of {', '.join(keys)}")
+    data = _read_json(path)
+    if not isinstance(data.get("rows"), list):
+        raise DataError(f"{path}: expected an object with rows (a list of objects of "
+                        f"{', '.join(_SIGNAL_ROW)})")
+    _check_fields(path, data, _SIGNAL, optional=True)
+    for i, row in enumerate(data["rows"]):
+        _check_fields(path, _typed(path, f"rows[{i}]", row, "an object"), _SIGNAL_ROW,
+                      f"rows[{i}].")
     return data
 
 
@@ -219,26 +220,89 @@ def _describe(row: Mapping[str, Any], keys: Iterable[str]) -> str:
     return "/".join(str(row[k]) for k in keys)
 
 
-def _read_evaluation(path: Path) -> dict[str, Any]:
+def _read_json(path: Path) -> dict[str, Any]:
     try:
         data = json.loads(path.read_text())
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise DataError(f"{path} is not valid JSON ({exc})") from exc
     if not isinstance(data, dict):
         raise DataError(f"{path} must hold a JSON object")
-    for key, keys in (("protocol", ("epochs", "val_every", "last_k", "seeds")),
-                      ("store", ("path", "version"))):
+    return data
+
+
+def _read_evaluation(path: Path) -> dict[str, Any]:
+    data = _read_json(path)
+    for key, kinds in (("protocol", _PROTOCOL), ("store", _STORE)):
         section = data.get(key)
         if not isinstance(section, dict):
             raise DataError(f"{path}: missing object {key!r}")
-        absent = [k for k in keys if k not in section]
-        if absent:
-            raise DataError(f"{path}: missing key {key}.{absent[0]}")
+        _check_fields(path, section, kinds, f"{key}.")
     if not isinstance(data.get("runs"), list):
         raise DataError(f"{path}: missing list 'runs'")
+    for i, run in enumerate(data["runs"]):
+        _check_fields(path, _typed(path, f"runs[{i}]", run, "an object"), _RUN, f"runs[{i}].")
     if not isinstance(data.get("provenance"), dict):
         raise DataError(f"{path}: missing object 'provenance'")
+    _check_fields(path, data["provenance"], _PROVENANCE, "provenance.", optional=True)
     return data
+
+
+# The JSON files' fields the report reads, by kind (a name of _KINDS), so that a mistyped
+# value is one line naming its file and key rather than a crash while rendering.
+_PROTOCOL = {"epochs": "an integer", "val_every": "an integer", "last_k": "an integer",
+             "seeds": "an integer or a list of integers"}
+_STORE = {"path": "a string", "version": "an integer or a string"}
+_RUN = {"method": "a string", "seed": "an integer"}
+_PROVENANCE = {"tool": "a string", "tool_version": "a string", "git_commit": "a string or null",
+               "machine": "a string", "python": "a string", "packages": "an object of strings"}
+_SIGNAL = {"epochs": "an integer", "seed": "an integer", "dropout": "a number",
+           "target_frame": "a string", "between_episode_share": "an object of numbers or null"}
+_SIGNAL_ROW = {"target": "a string", "inputs": "a list of strings", "train_mm": "a number or null",
+               "seen_mm": "a number or null", "unseen_mm": "a number or null"}
+
+
+def _is_int(value: Any) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)  # JSON true is no count
+
+
+def _is_num(value: Any) -> bool:
+    return _is_int(value) or isinstance(value, float)
+
+
+_KINDS: dict[str, Callable[[Any], bool]] = {
+    "an object": lambda v: isinstance(v, dict),
+    "a string": lambda v: isinstance(v, str),
+    "a string or null": lambda v: v is None or isinstance(v, str),
+    "an integer": _is_int,
+    "an integer or a string": lambda v: _is_int(v) or isinstance(v, str),
+    "an integer or a list of integers":
+        lambda v: _is_int(v) or (isinstance(v, list) and all(map(_is_int, v))),
+    "a number": _is_num,
+    "a number or null": lambda v: v is None or _is_num(v),
+    "a list of strings": lambda v: isinstance(v, list) and all(isinstance(x, str) for x in v),
+    "an object of strings":
+        lambda v: isinstance(v, dict) and all(isinstance(x, str) for x in v.values()),
+    "an object of numbers or null":
+        lambda v: isinstance(v, dict) and all(x is None or _is_num(x) for x in v.values()),
+}
+
+
+def _typed(path: Path, key: str, value: Any, kind: str) -> Any:
+    """``value`` if it is of ``kind`` (a name of :data:`_KINDS`), else a one-line error."""
+    if not _KINDS[kind](value):
+        raise DataError(f"{path}: {key} must be {kind}, not {reprlib.repr(value)}")
+    return value
+
+
+def _check_fields(path: Path, data: Mapping[str, Any], kinds: Mapping[str, str],
+                  prefix: str = "", optional: bool = False) -> None:
+    """Each key of ``kinds`` in ``data`` is of its kind; absent keys are an error unless
+    ``optional``."""
+    for key, kind in kinds.items():
+        if key in data:
+            _typed(path, prefix + key, data[key], kind)
+        elif not optional:
+            raise DataError(f"{path}: missing key {prefix}{key}")
 
 
 def _check_seed_sets(metrics: pl.DataFrame, evaluation: dict[str, Any]) -> tuple[int, ...]:
@@ -251,8 +315,7 @@ def _check_seed_sets(metrics: pl.DataFrame, evaluation: dict[str, Any]) -> tuple
                         f"({listing})")
     seeds = distinct.pop()
     expected = evaluation["protocol"]["seeds"]
-    ok = (len(seeds) == expected if isinstance(expected, int)
-          else sorted(expected) == list(seeds) if isinstance(expected, list) else False)
+    ok = len(seeds) == expected if isinstance(expected, int) else sorted(expected) == list(seeds)
     if not ok:
         raise DataError(f"mixed runs: metrics.parquet has seeds {_seeds(seeds)} but "
                         f"evaluation.json protocol.seeds is {expected}")
@@ -266,11 +329,9 @@ def _seeds(seeds: Iterable[int]) -> str:
 def _check_runs(metrics: pl.DataFrame, evaluation: dict[str, Any]) -> None:
     """Runs listed in evaluation.json = runs in the metrics, all from one protocol and store."""
     listed: set[tuple[str, int]] = set()
-    for i, run in enumerate(evaluation["runs"]):
-        if not isinstance(run, dict) or "method" not in run or "seed" not in run:
-            raise DataError(f"evaluation.json: runs[{i}] must be an object with method and seed")
+    for run in evaluation["runs"]:  # typed by _read_evaluation
         name = f"run {run['method']} seed {run['seed']}"
-        listed.add((str(run["method"]), int(run["seed"])))
+        listed.add((run["method"], run["seed"]))
         for section in ("protocol", "store"):
             _check_same(name, section, run.get(section), evaluation[section])
     found = {(m, int(s)) for m, s in metrics.select("method", "seed").unique().iter_rows()}

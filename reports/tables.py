@@ -316,7 +316,8 @@ def signal_table(results: Results) -> Table:
     rows = tuple(Row(f"{r['target']}: {' + '.join(r['inputs'])}", tuple(
         Cell.missing() if r[k] is None or r[k] != r[k] else Cell.value(r[k], None, 1)
         for k in ("train_mm", "seen_mm", "unseen_mm"))) for r in info["rows"])
-    share = ", ".join(f"{k} {v:.2f}" for k, v in info.get("between_episode_share", {}).items())
+    share = ", ".join(f"{k} {'n/a' if v is None else f'{v:.2f}'}"
+                      for k, v in info.get("between_episode_share", {}).items())
     dropout = (f", each modality of a multi-modality subset dropped with probability "
                f"{info['dropout']:g} in training" if info.get("dropout") else "")
     return Table(key="signal", title="Contact-location information per modality "

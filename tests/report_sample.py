@@ -18,7 +18,7 @@ from evaluate.runner import summarise
 from reports.labels import OBJECTS, PAPER_METHODS, not_applicable
 from store.schema import CONDITIONS, METRICS, TABLE_ONE_GROUPS
 
-__all__ = ["SAMPLE_TOOL", "sample_metrics", "write_sample_results"]
+__all__ = ["SAMPLE_TOOL", "sample_metrics", "write_sample_results", "write_sample_signal"]
 
 SAMPLE_TOOL = "tests.report_sample (synthetic numbers, not a measurement)"
 
@@ -100,3 +100,19 @@ def write_sample_results(folder: str | Path, methods: Sequence[str] = PAPER_METH
     }
     (folder / "evaluation.json").write_text(json.dumps(evaluation, indent=2))
     return folder
+
+
+def write_sample_signal(folder: str | Path) -> Path:
+    """Write a ``signal_information.json`` in ``bench.signal_information``'s format into the
+    results folder ``folder``, from the store its ``evaluation.json`` names; returns its path."""
+    folder = Path(folder)
+    store = json.loads((folder / "evaluation.json").read_text())["store"]
+    info = {
+        "store": store["path"], "version": store["version"], "epochs": 5, "seed": 0,
+        "dropout": 0.25, "target_frame": "gripper", "between_episode_share": {"wrench": 0.5},
+        "rows": [{"target": "contact point (gripper frame)", "inputs": ["wrench", "tactile"],
+                  "train_mm": 10.0, "seen_mm": 20.5, "unseen_mm": 22.25}],
+    }
+    path = folder / "signal_information.json"
+    path.write_text(json.dumps(info, indent=2))
+    return path

@@ -19,7 +19,7 @@ from reports.render_md import render_markdown
 from reports.render_tex import render_latex
 from store.errors import ConfigError, DataError
 from store.schema import CONDITIONS, METRICS
-from tests.report_sample import write_sample_results
+from tests.report_sample import write_sample_results, write_sample_signal
 
 N_COLS = len(OBJECTS) * len(CONDITIONS)
 # Cells dropped from the fixture folder: they must show as n/a and be listed.
@@ -281,11 +281,7 @@ def test_learning_curves_and_signal_information_render_when_present(folder: Path
             for m in ("unic", "visual") for s in (0, 1, 2) for e in (2, 4)
             for split in ("train", "val")]
     pl.DataFrame(rows).write_parquet(rich / "curves.parquet")
-    (rich / "signal_information.json").write_text(json.dumps({
-        "epochs": 5, "seed": 0, "target_frame": "gripper", "dropout": 0.25,
-        "between_episode_share": {"wrench": 0.5},
-        "rows": [{"target": "contact point (gripper frame)", "inputs": ["wrench", "tactile"],
-                  "train_mm": 10.0, "seen_mm": 20.5, "unseen_mm": 22.25}]}))
+    write_sample_signal(rich)
     report = build_report(load_results(rich), figure=True)
     by_key = {t.key: t for t in report.tables}
     curves = by_key["curves"]
@@ -299,3 +295,40 @@ def test_learning_curves_and_signal_information_render_when_present(folder: Path
     (rich / "signal_information.json").write_text("{}")
     with pytest.raises(DataError, match="expected an object with rows"):
         load_results(rich)
+
+
+def test_a_signal_share_without_data_is_na(folder: Path, tmp_path: Path) -> None:
+    import shutil
+
+    rich = shutil.copytree(folder, tmp_path / "results")
+    signal = write_sample_signal(rich)
+    info = json.loads(signal.read_text())
+    info["between_episode_share"] = {"wrench": None, "tactile": 0.25}
+    signal.write_text(json.dumps(info))
+    table = next(t for t in build_report(load_results(rich), figure=False).tables
+                 if t.key == "signal")
+    assert "wrench n/a, tactile 0.25" in table.caption
+
+
+def test_out_that_is_a_file_is_one_line(folder: Path, tmp_path: Path) -> None:
+    out = tmp_path / "taken"
+    out.write_text("not a folder")
+    with pytest.raises(DataError, match="taken") as info:
+        render_report(folder, out, formats=("md",))
+    assert "\n" not in str(info.value)
+
+
+def test_a_renderer_fault_writes_nothing(folder: Path, tmp_path: Path,
+                                         monkeypatch: pytest.MonkeyPatch) -> None:
+    from reports import report as report_module
+
+    (tmp_path / "report.md").write_text("old report")
+
+    def broken(_: object) -> str:
+        raise RuntimeError("renderer fault")
+
+    monkeypatch.setitem(report_module.RENDERERS, "html", broken)
+    with pytest.raises(RuntimeError, match="renderer fault"):
+        render_report(folder, tmp_path, formats=("md", "html"))
+    assert [p.name for p in tmp_path.iterdir()] == ["report.md"]
+    assert (tmp_path / "report.md").read_text() == "old report"

@@ -13,7 +13,7 @@ from evaluate.runner import summarise
 from reports import load_results, render_report
 from reports.results import FILES
 from store.errors import DataError
-from tests.report_sample import write_sample_results
+from tests.report_sample import write_sample_results, write_sample_signal
 
 
 @pytest.fixture
@@ -170,3 +170,49 @@ def test_no_validation_rows(results: Path) -> None:
     _rewrite_metrics(results, lambda m: m.filter(pl.col("source") == "final"),
                      resummarise=False)
     _fails(results, "no rows with source = validation")
+
+
+@pytest.mark.parametrize(("edit", "key", "kind"), [
+    (lambda d: d["runs"][0].update(seed="x"), "runs[0].seed", "an integer"),
+    (lambda d: d["runs"][1].update(seed=True), "runs[1].seed", "an integer"),
+    (lambda d: d["runs"][2].update(method=3), "runs[2].method", "a string"),
+    (lambda d: d["protocol"].update(seeds=[0, "1", 2]), "protocol.seeds", "list of integers"),
+    (lambda d: d["protocol"].update(epochs="20"), "protocol.epochs", "an integer"),
+    (lambda d: d["provenance"].update(packages=["a"]), "provenance.packages", "an object"),
+    (lambda d: d["provenance"].update(git_commit=1), "provenance.git_commit", "a string"),
+])
+def test_mistyped_evaluation_json(results: Path, edit: Callable[[dict], None], key: str,
+                                  kind: str) -> None:
+    _edit_json(results, edit)
+    _fails(results, "evaluation.json", key, kind)
+
+
+def _edit_signal(folder: Path, edit: Callable[[dict], None]) -> None:
+    path = write_sample_signal(folder)
+    data = json.loads(path.read_text())
+    edit(data)
+    path.write_text(json.dumps(data))
+
+
+def test_sample_signal_loads(results: Path) -> None:
+    write_sample_signal(results)
+    signal = load_results(results).signal
+    assert signal is not None and signal["rows"][0]["inputs"] == ["wrench", "tactile"]
+
+
+@pytest.mark.parametrize(("edit", "key", "kind"), [
+    (lambda d: d["rows"][0].update(inputs=[1]), "rows[0].inputs", "a list of strings"),
+    (lambda d: d["rows"][0].update(inputs="wrench"), "rows[0].inputs", "a list of strings"),
+    (lambda d: d["rows"][0].update(seen_mm="2"), "rows[0].seen_mm", "a number or null"),
+    (lambda d: d["rows"][0].update(target=None), "rows[0].target", "a string"),
+    (lambda d: d["rows"][0].pop("unseen_mm"), "rows[0].unseen_mm", "missing"),
+    (lambda d: d.update(rows=[1]), "rows[0]", "an object"),
+    (lambda d: d.update(dropout="0.5"), "dropout", "a number"),
+    (lambda d: d.update(epochs=None), "epochs", "an integer"),
+    (lambda d: d.update(between_episode_share={"wrench": "x"}), "between_episode_share",
+     "an object of numbers or null"),
+])
+def test_mistyped_signal_information(results: Path, edit: Callable[[dict], None], key: str,
+                                     kind: str) -> None:
+    _edit_signal(results, edit)
+    _fails(results, "signal_information.json", key, kind)

@@ -155,17 +155,25 @@ def load_results(folder: str | Path) -> Results:
                    methods=tuple(method_order(metrics["method"].unique().to_list())),
                    seeds=seeds, cells=_summary_cells(frames["summary.parquet"]),
                    curves=frames.get("curves.parquet"),
-                   signal=_read_signal(folder / "signal_information.json"))
+                   signal=_read_signal(folder / "signal_information.json",
+                                       evaluation["store"]))
 
 
-def _read_signal(path: Path) -> dict[str, Any] | None:
-    """``bench.signal_information``'s JSON, checked for the fields the report shows."""
+def _read_signal(path: Path, store: Mapping[str, Any]) -> dict[str, Any] | None:
+    """``bench.signal_information``'s JSON, checked for the fields the report shows and for
+    being of the evaluation's ``store`` (``evaluation.json``'s)."""
     if not path.is_file():
         return None
     data = _read_json(path)
     if not isinstance(data.get("rows"), list):
         raise DataError(f"{path}: expected an object with rows (a list of objects of "
                         f"{', '.join(_SIGNAL_ROW)})")
+    _check_fields(path, data, _SIGNAL_STORE)
+    # Both files record the store as its resolved path (Store.path) and version number;
+    # neither keeps the version's creation time, so these two are what can be compared.
+    if (data["store"], data["version"]) != (store["path"], store["version"]):
+        raise DataError(f"{path} is from store {data['store']} version {data['version']}, "
+                        f"evaluation.json's is {store['path']} version {store['version']}")
     _check_fields(path, data, _SIGNAL, optional=True)
     for i, row in enumerate(data["rows"]):
         _check_fields(path, _typed(path, f"rows[{i}]", row, "an object"), _SIGNAL_ROW,
@@ -255,6 +263,7 @@ _STORE = {"path": "a string", "version": "an integer or a string"}
 _RUN = {"method": "a string", "seed": "an integer"}
 _PROVENANCE = {"tool": "a string", "tool_version": "a string", "git_commit": "a string or null",
                "machine": "a string", "python": "a string", "packages": "an object of strings"}
+_SIGNAL_STORE = {"store": "a string", "version": "an integer or a string"}
 _SIGNAL = {"epochs": "an integer", "seed": "an integer", "dropout": "a number",
            "target_frame": "a string", "between_episode_share": "an object of numbers or null"}
 _SIGNAL_ROW = {"target": "a string", "inputs": "a list of strings", "train_mm": "a number or null",

@@ -323,7 +323,8 @@ def signal_table(results: Results) -> Table:
     return Table(key="signal", title="Contact-location information per modality "
                  "(bench.signal_information)",
                  caption=f"A small network regresses the contact point from each input subset, "
-                 f"trained on the store's train split, scored on held-out episodes "
+                 f"trained on the train split of store {info['store']} version "
+                 f"{info['version']} (the evaluation's), scored on held-out episodes "
                  f"({info.get('target_frame', '?')} frame, {info.get('epochs', '?')} epochs, "
                  f"seed {info.get('seed', '?')}{dropout}). Share of each modality's variance "
                  f"between episodes: {share}.", stub="Target: inputs",

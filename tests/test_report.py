@@ -290,6 +290,7 @@ def test_learning_curves_and_signal_information_render_when_present(folder: Path
     assert [c.mean for c in curves.rows[1].cells] == [33.0, 31.0]  # mean over seeds
     assert by_key["signal"].rows[0].label == "contact point (gripper frame): wrench + tactile"
     assert "dropped with probability 0.25 in training" in by_key["signal"].caption
+    assert "the train split of store data/store version v000001" in by_key["signal"].caption
     assert any(f.filename == "learning_curves.png" and f.png.startswith(b"\x89PNG")
                for f in report.figures)
     (rich / "signal_information.json").write_text("{}")

@@ -216,3 +216,20 @@ def test_mistyped_signal_information(results: Path, edit: Callable[[dict], None]
                                      kind: str) -> None:
     _edit_signal(results, edit)
     _fails(results, "signal_information.json", key, kind)
+
+
+@pytest.mark.parametrize(("edit", "fragment"), [
+    (lambda d: d.update(version="v000009"), "from store data/store version v000009"),
+    (lambda d: d.update(store="other/store"), "from store other/store version v000001"),
+])
+def test_signal_from_another_store(results: Path, edit: Callable[[dict], None],
+                                   fragment: str) -> None:
+    _edit_signal(results, edit)
+    _fails(results, "signal_information.json", fragment,
+           "evaluation.json's is data/store version v000001")
+
+
+@pytest.mark.parametrize("key", ["store", "version"])
+def test_signal_without_its_store(results: Path, key: str) -> None:
+    _edit_signal(results, lambda d: d.pop(key))
+    _fails(results, "signal_information.json", f"missing key {key}")

@@ -8,7 +8,7 @@ contract"); see ``docs/reports.md`` for how cells are aggregated and shown.
 
 from __future__ import annotations
 
-from .compare import FINDINGS, Comparison, Side, comparisons, degradation, paper_comparisons
+from .compare import FINDINGS, Comparison, Side, comparisons, paper_comparisons
 from .document import build_report
 from .model import Report
 from .report import FORMATS, render_report
@@ -24,7 +24,6 @@ __all__ = [
     "Stat",
     "build_report",
     "comparisons",
-    "degradation",
     "load_results",
     "paper_comparisons",
     "render_report",

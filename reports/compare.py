@@ -23,7 +23,6 @@ __all__ = [
     "Comparison",
     "Side",
     "comparisons",
-    "degradation",
     "paper_comparisons",
 ]
 
@@ -77,13 +76,6 @@ class Comparison:
         if self.better_mean is None or self.worse_mean is None:
             return None
         return self.worse_mean - self.better_mean
-
-    @property
-    def ratio(self) -> float | None:
-        """worse / better; ``None`` without both values or when better is 0."""
-        if self.better_mean is None or self.worse_mean is None or self.better_mean == 0:
-            return None
-        return self.worse_mean / self.better_mean
 
     @property
     def holds(self) -> bool | None:
@@ -157,18 +149,3 @@ def paper_comparisons() -> list[Comparison]:
 def _paper_lookup(method: str, objects: str, condition: str, metric: str) -> float | None:
     """A lookup over the paper's numbers."""
     return paper_value(metric, method, objects, condition)
-
-
-def degradation(summary: pl.DataFrame, method: str, objects: str,
-                metric: str) -> dict[str, float | None]:
-    """Relative change of ``metric`` under each removal: value(removal) / value(all) - 1.
-
-    ``None`` where either value is missing or the all-modalities value is 0.
-    """
-    lookup = _summary_lookup(summary)
-    base = lookup(method, objects, "all", metric)
-    out: dict[str, float | None] = {}
-    for cond in REMOVALS:
-        value = lookup(method, objects, cond.name, metric)
-        out[cond.name] = None if value is None or not base else value / base - 1.0
-    return out

@@ -1,7 +1,7 @@
 """Benchmark reports: the paper's Tables I to V from an evaluation results folder.
 
 ``render_report(results, out)`` writes ``report.md``, ``report.tex`` (standalone LaTeX,
-booktabs) and ``report.html`` (self-contained, with the degradation plot), each atomically.
+booktabs) and ``report.html`` (self-contained, with its plots), each atomically.
 It reads the results folder only (contract: ``docs/architecture.md``, "Evaluation results
 contract"); see ``docs/reports.md`` for how cells are aggregated and shown.
 """

@@ -27,9 +27,10 @@ def render_report(results: str | Path, out: str | Path,
                   formats: Iterable[str] = FORMATS) -> list[Path]:
     """Render the benchmark report of the results folder ``results`` into ``out``.
 
-    Writes ``report.<fmt>`` for each format, and ``degradation.png`` beside them when Markdown
-    or LaTeX is asked for (they link the figure; the HTML page embeds it). Every file is
-    written atomically. Returns the written paths, figure last.
+    Writes ``report.<fmt>`` for each format, and every figure of the report beside them
+    (``degradation.png``; ``learning_curves.png`` where the folder has curves) when Markdown
+    or LaTeX is asked for (they link the figures; the HTML page embeds them). Every file is
+    written atomically. Returns the written paths, figures last.
 
     Raises :class:`store.errors.DataError` for a results folder that cannot be reported
     (missing files, mixed runs) or an ``out`` that cannot be written (a file, no

@@ -78,7 +78,8 @@ class Stat:
 
 @dataclass(frozen=True)
 class Results:
-    """A checked results folder: the four tables, ``evaluation.json``, and the run set."""
+    """A checked results folder: the four required tables, ``evaluation.json``, the run set,
+    and the optional learning curves and signal information."""
 
     folder: Path
     metrics: pl.DataFrame

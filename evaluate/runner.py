@@ -29,7 +29,7 @@ from store.contract import Mount
 from store.errors import ConfigError, DataError
 from store.provenance import provenance
 from store.reader import FrameArrays, Store, same_version, version_entry
-from store.schema import METRICS, OBJECT_SETS, SUBSETS
+from store.schema import FINAL_SOURCE, METRICS, OBJECT_SETS, SUBSETS, VALIDATION_SOURCE
 from unic.checkpoint import CHECKPOINT, build_model, read_checkpoint
 from unic.data import FrameSet
 from unic.device import resolve_device
@@ -128,7 +128,8 @@ def open_runs_store(found: Sequence[Run], store_path: str | Path | None = None
 def summarise(metrics: pl.DataFrame) -> pl.DataFrame:
     """Per method and cell: mean, sample std (ddof 1) and count over seeds of the
     ``validation`` rows, NaN values left out."""
-    valid = metrics.filter((pl.col("source") == "validation") & pl.col("value").is_not_nan())
+    valid = metrics.filter((pl.col("source") == VALIDATION_SOURCE)
+                           & pl.col("value").is_not_nan())
     return (valid.group_by(["method", "objects", "subset", "condition", "metric"],
                            maintain_order=True)
             .agg(pl.col("value").mean().alias("mean"), pl.col("value").std().alias("std"),
@@ -264,8 +265,8 @@ def evaluate_runs(runs: str | Path, out: str | Path, store_path: str | Path | No
         log.info("%s seed %d: %s", run.method, run.seed, run.folder)
         model = build_model(read_checkpoint(run.folder)).to(torch_device)
         tables.append(_tagged(pl.read_parquet(run.folder / "summary.parquet"), run,
-                              "validation"))
-        tables.append(_tagged(evaluate_grid(model, val), run, "final"))
+                              VALIDATION_SOURCE))
+        tables.append(_tagged(evaluate_grid(model, val), run, FINAL_SOURCE))
         if run.method not in timed:  # one timing per method: the weights do not change it
             estimator = ContactEstimator(model, torch_device)
             frame = _complete_frame(val, model.cfg.modalities)

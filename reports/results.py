@@ -19,7 +19,14 @@ from typing import Any
 import polars as pl
 
 from store.errors import DataError
-from store.schema import METRIC_NAMES, SUBSETS, TABLE_ONE_GROUPS
+from store.schema import (
+    METRIC_NAMES,
+    SOURCES,
+    SPLITS,
+    SUBSETS,
+    TABLE_ONE_GROUPS,
+    VALIDATION_SOURCE,
+)
 
 from .labels import CONDITION_NAMES, OBJECTS, method_order
 
@@ -29,8 +36,6 @@ __all__ = [
     "Stat",
     "load_results",
 ]
-
-SOURCES = ("validation", "final")
 
 # Column name -> kind, per file; kinds are checked loosely (any integer width, any float).
 _STR, _INT, _NUM = "string", "integer", "number"
@@ -56,7 +61,7 @@ _KEYS: dict[str, tuple[str, ...]] = {
 _DOMAINS: dict[str, tuple[str, ...]] = {
     "objects": OBJECTS, "subset": SUBSETS, "condition": CONDITION_NAMES,
     "metric": METRIC_NAMES, "source": SOURCES, "group": TABLE_ONE_GROUPS,
-    "split": ("train", "val"),
+    "split": SPLITS,
 }
 OPTIONAL: tuple[str, ...] = ("curves.parquet", "signal_information.json")
 """Files a results folder may hold: the learning curves (``unic evaluate`` writes them from
@@ -144,9 +149,10 @@ def load_results(folder: str | Path) -> Results:
     frames = {name: _read_table(folder / name) for name in _COLUMNS
               if name not in OPTIONAL or (folder / name).is_file()}
     evaluation = _read_evaluation(folder / "evaluation.json")
-    metrics = frames["metrics.parquet"].filter(pl.col("source") == "validation")
+    metrics = frames["metrics.parquet"].filter(pl.col("source") == VALIDATION_SOURCE)
     if metrics.is_empty():
-        raise DataError(f"{folder / 'metrics.parquet'} has no rows with source = validation")
+        raise DataError(f"{folder / 'metrics.parquet'} has no rows with source = "
+                        f"{VALIDATION_SOURCE}")
     seeds = _check_seed_sets(metrics, evaluation)
     _check_runs(metrics, evaluation)
     _check_summary(frames["summary.parquet"], metrics)

@@ -15,16 +15,19 @@ from store.contract import OBJECT_SETS
 
 __all__ = [
     "CONDITIONS",
+    "FINAL_SOURCE",
     "FORMAT",
     "METRICS",
     "METRIC_NAMES",
     "NUM_POINTS",
     "OBJECT_SETS",
     "SCHEMA_VERSION",
+    "SOURCES",
     "SPLITS",
     "SUBSETS",
     "SUBSET_METRICS",
     "TABLE_ONE_GROUPS",
+    "VALIDATION_SOURCE",
     "Condition",
     "MetricSpec",
     "condition",
@@ -38,6 +41,13 @@ NUM_POINTS = 1024
 """Points per frame after crop and farthest-point sampling (the paper's M)."""
 
 SPLITS = ("train", "val")
+
+VALIDATION_SOURCE = "validation"
+"""``metrics.parquet``'s ``source`` of a run's mean over its last K validations during
+training (the paper's protocol): what the summary and the report's tables are made of."""
+FINAL_SOURCE = "final"
+"""``metrics.parquet``'s ``source`` of a run's final checkpoint, evaluated afresh."""
+SOURCES = (VALIDATION_SOURCE, FINAL_SOURCE)
 
 SUBSETS = ("all_contact", "single_contact", "no_contact")
 """Table I subsets: any contact; object-on-table contact only (point, line or patch); none."""

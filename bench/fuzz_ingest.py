@@ -1,7 +1,7 @@
 """Fuzzing ``ingest``: mutants of real recordings and sidecars, each beside a good recording,
 ingested over an existing store, judged by an oracle that knows nothing of ingest's checks.
 
-    python -m bench.fuzz_ingest --mutants 320 --markdown docs/fuzz_ingest.md
+    python -m bench.fuzz_ingest --mutants 320 --markdown fuzz.md
 
 Sources (made once, by the project's own rig and by ``rosbags``): a rig MCAP recording (zstd
 chunks with CRCs), the same messages unchunked without CRCs, the same with a data-section CRC,
@@ -25,7 +25,9 @@ recording, in a child process with a time limit. Outcomes:
   (or the store's other episode) is not stored as it should be.
 
 Tracebacks, hangs and lost good files must be zero. Not a test (the fast subset in
-``tests/test_fuzz_ingest.py`` asserts those zeros); prints the table, ``--markdown`` writes it.
+``tests/test_fuzz_ingest.py`` asserts those zeros); prints the table under a line naming the
+run (mutants, seed, time limit, machine), ``--markdown`` writes the same to a file of its own
+(replaced, atomically, every 20 mutants and at the end; docs/fuzz_ingest.md quotes a run).
 """
 
 from __future__ import annotations
@@ -44,6 +46,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from bench.common import machine
+from store.atomic import write_text_atomic
 
 OUTCOMES = ("rejected", "unchanged", "repaired", "garbage", "garbage (sidecar)", "traceback",
             "hang", "lost good")
@@ -721,15 +726,27 @@ def table(results: list[tuple[Mutant, str, str]]) -> str:
     return "\n".join(lines + (["", *notes] if notes else []))
 
 
+def report(results: list[tuple[Mutant, str, str]], count: int, seed: int, limit_s: float,
+           seconds: float | None = None) -> str:
+    """:func:`table` under a line naming the run: mutants run of ``count``, catalogue
+    ``seed``, time limit, wall seconds (``None``: a partial table of a run still going) and
+    the machine."""
+    done = f"{seconds:.0f} s" if seconds is not None else "partial, still running"
+    return (f"{len(results)} of {count} mutants, seed {seed}, {limit_s:.0f} s limit each; "
+            f"{done}; {machine()}\n\n{table(results)}\n")
+
+
 def main(argv: list[str] | None = None) -> None:
     """Command line: see the module docstring."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--mutants", type=int, default=320)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--limit-s", type=float, default=60.0)
-    parser.add_argument("--markdown", type=Path)
+    parser.add_argument("--markdown", type=Path,
+                        help="also write the table here (a file of its own: it is replaced)")
     parser.add_argument("--only", nargs="+", help="run only these mutants (by name)")
     args = parser.parse_args(argv)
+    print(machine())
     start = time.perf_counter()
     results = []
     only = set(args.only) if args.only else None
@@ -737,12 +754,12 @@ def main(argv: list[str] | None = None) -> None:
         results.append((m, outcome, detail))
         print(f"{len(results):4d} {m.name}: {outcome} {detail}", flush=True)
         if args.markdown and len(results) % 20 == 0:  # a partial table survives a cut run
-            args.markdown.write_text(table(results) + "\n")
-    text = table(results)
-    print(text)
-    print(f"{time.perf_counter() - start:.0f} s")
+            write_text_atomic(args.markdown, report(results, args.mutants, args.seed,
+                                                    args.limit_s))
+    text = report(results, args.mutants, args.seed, args.limit_s, time.perf_counter() - start)
+    print(text, end="")
     if args.markdown:
-        args.markdown.write_text(text + "\n")
+        write_text_atomic(args.markdown, text)
 
 
 if __name__ == "__main__":

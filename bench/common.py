@@ -8,6 +8,7 @@ import platform
 import re
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -40,20 +41,26 @@ def measured_ingest(inputs: list[Path], store: Path, workers: int,
                     *options: str) -> tuple[float, float]:
     """``unic ingest`` of ``inputs`` into ``store`` in a fresh process under ``/usr/bin/time
     -v`` (so that nothing this process did counts): its wall seconds (the process start
-    included, about 2 s) and peak RSS in MB (the largest process of the run). A failed
-    ingest stops the benchmark with its last line: it would not measure what is asked."""
+    included, about 2 s) and peak RSS in MB (the largest process of the run). GNU time writes
+    its figures to a file of their own, so that the ingest's stderr is its own. A failed
+    ingest stops the benchmark with the ingest's last line: it would not measure what is
+    asked."""
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    start = time.perf_counter()
-    done = subprocess.run(
-        ["/usr/bin/time", "-v", sys.executable, "-m", "unic_platform", "-q", "ingest",
-         *map(str, inputs), "--store", str(store), "--workers", str(workers), *options],
-        capture_output=True, text=True, env=env)
-    seconds = time.perf_counter() - start
+    with tempfile.TemporaryDirectory(prefix="unic-time-") as tmp:
+        figures = Path(tmp) / "time.txt"
+        start = time.perf_counter()
+        done = subprocess.run(
+            ["/usr/bin/time", "-v", "-o", str(figures), sys.executable, "-m", "unic_platform",
+             "-q", "ingest", *map(str, inputs), "--store", str(store), "--workers",
+             str(workers), *options],
+            capture_output=True, text=True, env=env)
+        seconds = time.perf_counter() - start
+        timed = figures.read_text() if figures.is_file() else ""
     if done.returncode != 0:
         tail = done.stderr.strip().splitlines()[-1:] or ["no output"]
-        raise SystemExit(f"unic ingest of {', '.join(map(str, inputs))} exited "
-                         f"{done.returncode}: {tail[0]}")
-    found = _RSS.search(done.stderr)
+        raise SystemExit(f"error: unic ingest of {', '.join(map(str, inputs))} exited "
+                         f"{done.returncode}: {tail[0].removeprefix('error: ')}")
+    found = _RSS.search(timed)
     if found is None:
-        raise SystemExit("/usr/bin/time -v gave no peak memory (GNU time is needed)")
+        raise SystemExit("error: /usr/bin/time -v gave no peak memory (GNU time is needed)")
     return seconds, int(found.group(1)) / 1024

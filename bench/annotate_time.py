@@ -6,10 +6,11 @@ Steps: (1) record the ``tiny`` preset and copy its static-camera episodes withou
 sidecars; (2) start Xvfb and run ``unic annotate FOLDER`` once for all of them, the labels
 given as options (one object per batch, as a lab labels a session); (3) for each window, an
 XTEST shift+click on the nearest point of the cloud (projected with the view's camera), then
-``q``. Prints, per episode, the inputs given and the tool's own time: from one window's close
-to the next window's first frame (reading the log, cropping, opening the window), the click
-and close, and the sidecar written after its checks. A person's looking and aiming comes on
-top and is not measured here. Needs Xvfb and xdotool. Not a test: nothing is asserted.
+``q``. Prints the machine and, per episode, the inputs given and the tool's own time: from
+one window's close to the next window's first frame (reading the log, cropping, opening the
+window), the click and close, and the sidecar written after its checks. A person's looking
+and aiming comes on top and is not measured here. Needs Xvfb and xdotool. Not a test:
+nothing is asserted.
 """
 
 from __future__ import annotations
@@ -25,7 +26,10 @@ from pathlib import Path
 
 import numpy as np
 
+from bench.common import machine
+
 DRAW_S = 0.5  # wait after a window maps before clicking (the first frame drawn)
+SEED = 7  # the tiny preset's recording seed
 
 
 def _x(env: dict, *args: str) -> str:
@@ -53,12 +57,13 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--episodes", type=int, default=8)
     args = parser.parse_args()
+    print(machine())
     from record.annotation import read_annotation
     from record.sim import load_rig_config
     from record.sim.dataset import record_dataset
 
     work = Path(tempfile.mkdtemp(prefix="annotate-time-"))
-    record_dataset(load_rig_config("tiny"), work / "rec", seed=7, preset="tiny")
+    record_dataset(load_rig_config("tiny"), work / "rec", seed=SEED, preset="tiny")
     lab = work / "lab"
     lab.mkdir()
     for side in sorted((work / "rec").glob("*.contacts.json")):
@@ -101,7 +106,8 @@ def main() -> None:
     total = time.perf_counter() - start
     written = len(list(lab.glob("*.contacts.json")))
     print(out.strip())
-    print(f"{written} of {len(episodes)} episodes annotated in {total:.1f} s: "
+    print(f"{written} of {len(episodes)} episodes (tiny preset, seed {SEED}) annotated in "
+          f"{total:.1f} s: "
           f"{total / len(episodes):.2f} s per episode with {DRAW_S} s of scripted aiming; "
           f"window ready {np.mean(waits):.2f} s (max {np.max(waits):.2f} s) after the last "
           "closed; inputs per episode: 1 shift+click, 1 key (q), no typing (labels given "

@@ -1,8 +1,10 @@
-"""What every benchmark prints about the machine it ran on, how it writes its figures, and an
-ingest measured in a process of its own."""
+"""What every benchmark prints about the machine it ran on, how it writes its figures (with the
+machine and the settings they were measured with), the train-frame sample the run analyses
+score, and an ingest measured in a process of its own."""
 
 from __future__ import annotations
 
+import argparse
 import os
 import platform
 import re
@@ -11,9 +13,15 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
 
 from store.atomic import write_json_atomic
 from store.provenance import cpu_model
+
+if TYPE_CHECKING:
+    from unic.data import FrameSet
 
 _RSS = re.compile(r"Maximum resident set size \(kbytes\): (\d+)")
 
@@ -35,6 +43,38 @@ def write_json(path: str | Path, figures: object) -> None:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     write_json_atomic(path, figures)
+
+
+def arguments(args: argparse.Namespace) -> dict[str, object]:
+    """A benchmark's command-line arguments as JSON values (paths as text), its output file
+    (``json``) left out: the settings (seed included) its figures were measured with."""
+    def value(v: object) -> object:
+        return [value(x) for x in v] if isinstance(v, list | tuple) else (
+            str(v) if isinstance(v, Path) else v)
+
+    return {k: value(v) for k, v in vars(args).items() if k != "json"}
+
+
+def write_figures(path: str | Path, args: argparse.Namespace, **figures: object) -> None:
+    """Write ``{"machine": ..., <every argument of args>, **figures}`` to ``path`` (as
+    :func:`write_json`): the figures with the machine and the settings they were measured
+    with. A figure named as an argument is a ``ValueError`` (it would hide the setting)."""
+    settings = arguments(args)
+    clash = sorted(figures.keys() & (settings.keys() | {"machine"}))
+    if clash:
+        raise ValueError(f"figure {clash[0]!r} has the name of a setting")
+    write_json(path, {"machine": machine(), **settings, **figures})
+
+
+SAMPLE_SEED = 0
+"""The seed of the train-frame sample that the run analyses score (``sample_frames``)."""
+
+
+def sample_frames(frames: FrameSet, n: int) -> FrameSet:
+    """``n`` frames of ``frames`` (all if fewer) drawn with :data:`SAMPLE_SEED`, in their
+    order: the same sample for every run and every benchmark."""
+    keep = np.random.default_rng(SAMPLE_SEED).permutation(len(frames))[:n]
+    return frames.select(np.sort(keep))
 
 
 def measured_ingest(inputs: list[Path], store: Path, workers: int,

@@ -7,7 +7,8 @@ metric grid of ``unic.validate.evaluate_grid`` on a sample of ``--frames`` train
 objects) and on the seen validation frames, under all modalities and with tactile and
 force-torque removed. A model that learned contact geometry scores alike on both; one that
 memorised its training episodes scores far better on train. The frame sample is drawn with a
-fixed seed (0). Not a test: nothing is asserted.
+fixed seed (``bench.common.SAMPLE_SEED``). ``--json`` writes the rows with the machine and
+the settings. Not a test: nothing is asserted.
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import polars as pl
 
-from bench.common import machine, write_json
+from bench.common import SAMPLE_SEED, machine, sample_frames, write_figures
 from evaluate.runner import find_runs, open_runs_store
 from store.schema import METRICS
 from unic.checkpoint import build_model, read_checkpoint
@@ -30,16 +31,11 @@ SHOWN = {m.subset: m.name for m in METRICS if m.accuracy}
 """Subset -> the accuracy metric its table reports."""
 
 
-def _sample(frames, n: int):
-    keep = np.random.default_rng(0).permutation(len(frames))[:n]
-    return frames.select(np.sort(keep))
-
-
 def gap(runs: Path, n_frames: int, seed: int) -> pl.DataFrame:
     """Tidy rows: method, split, subset, condition, metric, value."""
     found = [r for r in find_runs(runs) if r.seed == seed]
     store, labels = open_runs_store(found)
-    train = _sample(load_frames(store, "train", labels), n_frames)
+    train = sample_frames(load_frames(store, "train", labels), n_frames)
     val = load_validation(store, labels)
     val = val.select(np.flatnonzero(val.objects == "seen"))
     tables = []
@@ -72,7 +68,7 @@ def main() -> None:
             if len(table):
                 print(f"\n{metric} (seen objects)\n{table}")
     if args.json:
-        write_json(args.json, rows.to_dicts())
+        write_figures(args.json, args, sample_seed=SAMPLE_SEED, rows=rows.to_dicts())
 
 
 if __name__ == "__main__":

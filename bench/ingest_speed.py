@@ -10,7 +10,8 @@ pool of ``--workers`` processes (it also warms the page cache for the ingest); (
 a fresh store; (4) the two design measurements behind docs/ingest.md: fpsample's bucket FPS
 against open3d's ``farthest_point_down_sample`` on cropped clouds of the data, and the
 ``mcap_ros2`` decoder against the ``rosbags`` deserializer. Prints the machine and every
-figure; ``--json`` also writes them. Not a test: nothing is asserted.
+figure; ``--json`` also writes them, with the machine and the settings (seed, preset, ...).
+Not a test: nothing is asserted.
 
 ``--session-gb N`` measures a session log instead: the recorded episodes are copied, one
 after another (10 s apart in log time, as many times over as needed), into one MCAP file of
@@ -34,7 +35,7 @@ from typing import Any
 
 import numpy as np
 
-from bench.common import machine, measured_ingest, write_json
+from bench.common import arguments, machine, measured_ingest, write_json
 
 
 def record(preset: str, out: Path, seed: int) -> float:
@@ -234,7 +235,7 @@ def main() -> None:
     args = parser.parse_args()
 
     tmp = Path(tempfile.mkdtemp(prefix="unic-bench-", dir=args.tmp))
-    figures: dict[str, Any] = {"machine": machine(), "workers": args.workers}
+    figures: dict[str, Any] = {"machine": machine(), **arguments(args)}
     if args.session_gb:
         try:
             session(args, tmp, figures)

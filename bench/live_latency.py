@@ -15,7 +15,8 @@ Goal: p99 below 30 ms end to end, no frame dropped. Weights are random unless ``
 trained model (latency does not depend on them); torch uses ``--threads``, ONNX Runtime one
 thread per single frame (``unic.infer``). With ``--gel-pictures`` the rig also records the
 gels' raw pictures (25 Hz) and tactile is read from them, through the marker tracker online,
-as a rig whose GelSight driver publishes pictures would be served.
+as a rig whose GelSight driver publishes pictures would be served. ``--json`` writes the
+figures with the machine and the settings (seed, episodes, threads, minutes, ...).
 """
 
 from __future__ import annotations
@@ -28,7 +29,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from bench.common import machine, write_json
+from bench.common import machine, write_figures
 from ingest import load_ingest_config
 from ingest.config import IngestConfig
 from record.sim import load_rig_config
@@ -122,12 +123,13 @@ def main() -> None:
           f"paper's {PAPER_MS[0]}-{PAPER_MS[1]} ms")
     print(machine())
     if args.json:
-        write_json(args.json, {
-            "machine": machine(), "minutes": replayed / 60, "backend": est.backend,
-            "frames": total.frames, "served": total.served, "dropped": total.dropped,
-            "rejected": total.rejected, "p50_ms": {s: v[0] for s, v in stats.items()},
-            "p99_ms": {s: v[1] for s, v in stats.items()},
-            "max_ms": {s: float(np.max(v)) for s, v in total.latency.items() if v}})
+        write_figures(
+            args.json, args, replayed_minutes=replayed / 60, replayed_episodes=len(files),
+            used_backend=est.backend, frames=total.frames, served=total.served,
+            dropped=total.dropped, rejected=total.rejected,
+            p50_ms={s: v[0] for s, v in stats.items()},
+            p99_ms={s: v[1] for s, v in stats.items()},
+            max_ms={s: float(np.max(v)) for s, v in total.latency.items() if v})
 
 
 if __name__ == "__main__":

@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from bench.common import machine, write_json
+from bench.common import machine, write_figures
 from evaluate.runner import find_runs, open_runs_store
 from store.schema import CONDITIONS, OBJECT_SETS
 from unic.checkpoint import build_model, read_checkpoint
@@ -93,7 +93,7 @@ def main() -> None:
               f" {r['chamfer_mm']:>8.1f}")
     print("(points: mean (median); distances in mm)")
     if args.json:
-        write_json(args.json, {"machine": machine(), "rows": rows})
+        write_figures(args.json, args, rows=rows)
 
 
 if __name__ == "__main__":

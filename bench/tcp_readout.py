@@ -4,9 +4,10 @@
 
 For every run under ``RUNS`` (a ``unic train`` output folder) whose model has the TCP readout,
 the distance (mm) between the readout of its global feature and the store's TCP position in
-the camera frame: on a sample of ``--frames`` train frames (seen objects, drawn with seed 0)
-and on the validation split, all modalities present. Compare with ``bench.signal_information``'s
-"TCP position (camera frame): points", a network trained for that alone. Not a test: nothing
+the camera frame: on a sample of ``--frames`` train frames (seen objects, drawn with
+``bench.common.SAMPLE_SEED``) and on the validation split, all modalities present. Compare with
+``bench.signal_information``'s "TCP position (camera frame): points", a network trained for
+that alone. ``--json`` writes the rows with the machine and the settings. Not a test: nothing
 is asserted.
 """
 
@@ -19,7 +20,7 @@ import numpy as np
 import polars as pl
 import torch
 
-from bench.common import machine, write_json
+from bench.common import SAMPLE_SEED, machine, sample_frames, write_figures
 from evaluate.runner import find_runs, open_runs_store
 from unic.checkpoint import build_model, read_checkpoint
 from unic.data import FrameSet, load_frames
@@ -39,8 +40,7 @@ def table(runs: Path, n_frames: int) -> pl.DataFrame:
     """Rows: method, seed, split, objects, mean_mm, median_mm, frames."""
     found = list(find_runs(runs))
     store, labels = open_runs_store(found)
-    train = load_frames(store, "train", labels)
-    train = train.select(np.sort(np.random.default_rng(0).permutation(len(train))[:n_frames]))
+    train = sample_frames(load_frames(store, "train", labels), n_frames)
     val = load_validation(store, labels)
     sets = [("train", "seen", train)] + [
         ("val", o, val.select(np.flatnonzero(val.objects == o))) for o in ("seen", "unseen")]
@@ -74,7 +74,7 @@ def main() -> None:
         print(rows.group_by("method", "split", "objects", maintain_order=True)
               .agg(pl.col("mean_mm").mean(), pl.col("median_mm").mean()))
     if args.json:
-        write_json(args.json, rows.to_dicts())
+        write_figures(args.json, args, sample_seed=SAMPLE_SEED, rows=rows.to_dicts())
 
 
 if __name__ == "__main__":

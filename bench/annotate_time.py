@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bench.common import machine
+from bench.common import machine, run_main
 
 DRAW_S = 0.5  # wait after a window maps before clicking (the first frame drawn)
 SEED = 7  # the tiny preset's recording seed
@@ -116,4 +116,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run_main(main)

@@ -1,6 +1,7 @@
-"""What every benchmark prints about the machine it ran on, how it writes its figures (with the
-machine and the settings they were measured with), the train-frame sample the run analyses
-score, and an ingest measured in a process of its own."""
+"""What every benchmark prints about the machine it ran on, how it stops on an expected fault,
+how it writes its figures (with the machine and the settings they were measured with), the
+runs and the train-frame sample the run analyses score, and an ingest measured in a process of
+its own."""
 
 from __future__ import annotations
 
@@ -12,15 +13,18 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
 
 from store.atomic import write_json_atomic
+from store.errors import DataError, UnicError
 from store.provenance import cpu_model
 
 if TYPE_CHECKING:
+    from evaluate.runner import Run
     from unic.data import FrameSet
 
 _RSS = re.compile(r"Maximum resident set size \(kbytes\): (\d+)")
@@ -35,6 +39,18 @@ def machine() -> str:
         mem = float("nan")
     return (f"{cpu}; {os.cpu_count()} cores; {mem:.0f} GiB; Python {platform.python_version()}; "
             f"{platform.system()} {platform.release()}")
+
+
+def run_main(main: Callable[[], object]) -> None:
+    """Run a benchmark's ``main`` as ``unic`` runs a command: an expected fault (a
+    :class:`store.errors.UnicError`: a wrong folder, a bad store) ends it with one line
+    ``error: <message>`` on stderr and the error's exit code (1 for data, 2 for usage), not a
+    traceback."""
+    try:
+        main()
+    except UnicError as exc:
+        sys.stderr.write(f"error: {exc}\n")
+        sys.exit(exc.exit_code)
 
 
 def write_json(path: str | Path, figures: object) -> None:
@@ -64,6 +80,19 @@ def write_figures(path: str | Path, args: argparse.Namespace, **figures: object)
     if clash:
         raise ValueError(f"figure {clash[0]!r} has the name of a setting")
     write_json(path, {"machine": machine(), **settings, **figures})
+
+
+def runs_of_seed(runs: Path, seed: int) -> list[Run]:
+    """The finished runs of seed ``seed`` under ``runs`` (``evaluate.runner.find_runs``);
+    none is a :class:`DataError` naming the seeds there are."""
+    from evaluate.runner import find_runs
+
+    found = find_runs(runs)
+    mine = [r for r in found if r.seed == seed]
+    if not mine:
+        seeds = ", ".join(map(str, sorted({r.seed for r in found})))
+        raise DataError(f"{runs} has no runs of seed {seed} (seeds: {seeds})")
+    return mine
 
 
 SAMPLE_SEED = 0

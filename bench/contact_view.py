@@ -27,9 +27,10 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial import cKDTree
 
-from bench.common import machine, write_json
+from bench.common import machine, run_main, write_json
 from bench.signal_information import contact_centroids
 from store import open_store
+from store.errors import DataError
 
 
 def contact_view(store: Path) -> dict:
@@ -37,7 +38,7 @@ def contact_view(store: Path) -> dict:
     frames = open_store(store).frames()
     rows, centroid = contact_centroids(frames)  # (C,), (C, 3)
     if not len(rows):
-        raise SystemExit(f"error: {store}: no frame with annotated contact points")
+        raise DataError(f"{store}: no frame with annotated contact points")
     points, offsets = frames.values["points"], frames.contact_offsets  # (F, M, 3) m, camera
     relative = centroid - points[rows].mean(1)
     nearest = np.array([cKDTree(points[i]).query(frames.contact_values[
@@ -76,4 +77,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run_main(main)

@@ -26,7 +26,7 @@ import time
 
 import numpy as np
 
-from bench.common import machine, write_json
+from bench.common import machine, run_main, write_json
 from record.sim import load_rig_config
 from record.sim.contact import pad_grid
 from record.sim.gel import Footprint
@@ -106,4 +106,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run_main(main)

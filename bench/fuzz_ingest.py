@@ -47,7 +47,7 @@ from typing import Any
 
 import numpy as np
 
-from bench.common import machine
+from bench.common import machine, run_main
 from store.atomic import write_text_atomic
 
 OUTCOMES = ("rejected", "unchanged", "repaired", "garbage", "garbage (sidecar)", "traceback",
@@ -763,4 +763,4 @@ def main(argv: list[str] | None = None) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run_main(main)

@@ -19,8 +19,15 @@ from pathlib import Path
 import numpy as np
 import polars as pl
 
-from bench.common import SAMPLE_SEED, machine, sample_frames, write_figures
-from evaluate.runner import find_runs, open_runs_store
+from bench.common import (
+    SAMPLE_SEED,
+    machine,
+    run_main,
+    runs_of_seed,
+    sample_frames,
+    write_figures,
+)
+from evaluate.runner import open_runs_store
 from store.schema import METRICS
 from unic.checkpoint import build_model, read_checkpoint
 from unic.data import load_frames
@@ -33,7 +40,7 @@ SHOWN = {m.subset: m.name for m in METRICS if m.accuracy}
 
 def gap(runs: Path, n_frames: int, seed: int) -> pl.DataFrame:
     """Tidy rows: method, split, subset, condition, metric, value."""
-    found = [r for r in find_runs(runs) if r.seed == seed]
+    found = runs_of_seed(runs, seed)
     store, labels = open_runs_store(found)
     train = sample_frames(load_frames(store, "train", labels), n_frames)
     val = load_validation(store, labels)
@@ -72,4 +79,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run_main(main)

@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from bench.common import machine, measured_ingest, write_json
+from bench.common import machine, measured_ingest, run_main, write_json
 
 
 def write_recordings(folder: Path, count: int, tactile: bool) -> None:
@@ -101,4 +101,4 @@ def main(argv: list[str] | None = None) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run_main(main)

@@ -35,7 +35,7 @@ from typing import Any
 
 import numpy as np
 
-from bench.common import arguments, machine, measured_ingest, write_json
+from bench.common import arguments, machine, measured_ingest, run_main, write_json
 
 
 def record(preset: str, out: Path, seed: int) -> float:
@@ -301,4 +301,4 @@ def _print(figures: dict[str, Any]) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run_main(main)

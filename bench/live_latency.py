@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from bench.common import machine, write_figures
+from bench.common import machine, run_main, write_figures
 from ingest import load_ingest_config
 from ingest.config import IngestConfig
 from record.sim import load_rig_config
@@ -133,4 +133,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run_main(main)

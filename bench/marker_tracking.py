@@ -23,7 +23,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from bench.common import machine, write_json
+from bench.common import machine, run_main, write_json
 from ingest.config import GelImageConfig
 from ingest.markers import detect, order_grid, track
 from record.sim import load_rig_config
@@ -124,4 +124,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run_main(main)

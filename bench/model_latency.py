@@ -49,7 +49,7 @@ import torch
 import torch.nn.functional as F
 
 from bench.common import machine as common_machine
-from bench.common import write_json
+from bench.common import run_main, write_json
 from store.modalities import contract_shapes
 from store.schema import CONDITIONS, NUM_POINTS
 from unic.config import METHODS, TrainConfig, method_model
@@ -281,4 +281,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run_main(main)

@@ -27,8 +27,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from bench.common import machine, write_figures
-from evaluate.runner import find_runs, open_runs_store
+from bench.common import machine, run_main, runs_of_seed, write_figures
+from evaluate.runner import open_runs_store
 from store.schema import CONDITIONS, OBJECT_SETS
 from unic.checkpoint import build_model, read_checkpoint
 from unic.validate import load_validation, predict
@@ -42,8 +42,9 @@ def halves(points: torch.Tensor, pred: torch.Tensor, true: torch.Tensor) -> tupl
 
 
 def patch_rows(runs: Path, seed: int) -> list[dict[str, object]]:
-    """One row per run with a map and object set: sizes, miss rate, the Chamfer halves."""
-    found = [r for r in find_runs(runs) if r.seed == seed]
+    """One row per run with a map and object set with scored frames (a store may have no
+    unseen objects): sizes, miss rate, the Chamfer halves."""
+    found = runs_of_seed(runs, seed)
     store, labels = open_runs_store(found)
     frames = load_validation(store, labels)
     true = frames.labels > 0  # (F, M)
@@ -59,6 +60,8 @@ def patch_rows(runs: Path, seed: int) -> list[dict[str, object]]:
         size = torch.where(empty, 0, pred.sum(1)).numpy()  # a miss's patch has no point
         for objects in OBJECT_SETS:
             rows_of = np.flatnonzero(scored & (frames.objects == objects))
+            if not len(rows_of):  # no scored frame of this object set
+                continue
             split = np.array([halves(points[i], pred[i], true[i]) for i in rows_of])
             rows.append({
                 "runs": str(runs), "method": run.method, "seed": seed, "objects": objects,
@@ -97,4 +100,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run_main(main)

@@ -15,7 +15,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from bench.common import machine
+from bench.common import machine, run_main
 from record.sim import load_rig_config
 from record.sim.dataset import record_dataset
 from record.sim.rig import plan_episodes, simulate_episode
@@ -68,4 +68,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run_main(main)

@@ -45,7 +45,7 @@ import torch
 from scipy.spatial.transform import Rotation
 from torch import nn
 
-from bench.common import machine, write_json
+from bench.common import machine, run_main, write_json
 from store import open_store
 from store.reader import FrameArrays, Store
 
@@ -344,4 +344,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run_main(main)

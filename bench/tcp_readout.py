@@ -20,8 +20,9 @@ import numpy as np
 import polars as pl
 import torch
 
-from bench.common import SAMPLE_SEED, machine, sample_frames, write_figures
+from bench.common import SAMPLE_SEED, machine, run_main, sample_frames, write_figures
 from evaluate.runner import find_runs, open_runs_store
+from store.errors import DataError
 from unic.checkpoint import build_model, read_checkpoint
 from unic.data import FrameSet, load_frames
 from unic.model import UNIC
@@ -57,7 +58,7 @@ def table(runs: Path, n_frames: int) -> pl.DataFrame:
                          "objects": objects, "mean_mm": float(err.mean()),
                          "median_mm": float(np.median(err)), "frames": len(err)})
     if not rows:
-        raise SystemExit(f"{runs}: no run has a TCP readout (train with --set model.tcp_aux=W)")
+        raise DataError(f"{runs}: no run has a TCP readout (train with --set model.tcp_aux=W)")
     return pl.DataFrame(rows)
 
 
@@ -78,4 +79,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run_main(main)

@@ -49,11 +49,14 @@ import numpy as np
 
 from bench.common import machine, run_main
 from store.atomic import write_text_atomic
+from store.modalities import role
 
 OUTCOMES = ("rejected", "unchanged", "repaired", "garbage", "garbage (sidecar)", "traceback",
             "hang", "lost good")
-CLOUDS, POSE, WRENCH = "/camera/depth/points", "/robot/ee_pose", "/ft/wrench"
-TACTILE = ("/tactile/left/markers", "/tactile/right/markers")
+_ROLES = ("points", "ee_pose", "wrench", "tactile_left", "tactile_right")
+"""The mutated streams (``store.modalities`` roles: the contract's topics and types)."""
+CLOUDS, POSE, WRENCH = (role(name).topic for name in _ROLES[:3])
+TACTILE = tuple(role(name).topic for name in _ROLES[3:])
 GOOD, OTHER, VICTIM = "seen-00001", "seen-00002", "seen-00003"
 """Episodes of the rig recording: the good one beside each mutant, the one already stored,
 and the one mutated."""
@@ -277,9 +280,8 @@ def _typestore() -> Any:
     return get_typestore(Stores.ROS2_HUMBLE)
 
 
-_TYPES = {CLOUDS: "sensor_msgs/msg/PointCloud2", POSE: "geometry_msgs/msg/PoseStamped",
-          WRENCH: "geometry_msgs/msg/WrenchStamped", TACTILE[0]: "sensor_msgs/msg/Image",
-          TACTILE[1]: "sensor_msgs/msg/Image"}
+_TYPES = {role(name).topic: role(name).msgtype for name in _ROLES}
+"""Topic -> the ROS 2 type the recording contract writes on it."""
 
 
 def _edit(topic: str, fn: Callable[[Any, int], Any]) -> Payload:

@@ -35,7 +35,7 @@ def write_recordings(folder: Path, count: int, tactile: bool) -> None:
         wrench_stamped,
     )
     from store.contract import EpisodeInfo
-    from store.modalities import role
+    from store.modalities import modality, role
 
     rng = np.random.default_rng(0)
     cloud = rng.uniform([-0.1, -0.1, 0.3], [0.1, 0.1, 0.6], (1100, 3))
@@ -48,12 +48,14 @@ def write_recordings(folder: Path, count: int, tactile: bool) -> None:
             for k in range(3):
                 s = t0 + k * 100_000_000
                 w.write("points", pointcloud2(s, role("points").frame_id, cloud), s)
-                w.write("ee_pose", pose_stamped(s, "base_link", np.zeros(3),
+                w.write("ee_pose", pose_stamped(s, role("ee_pose").frame_id, np.zeros(3),
                                                 np.array([0.0, 0.0, 0.0, 1.0])), s)
-                w.write("wrench", wrench_stamped(s, "ft", np.ones(3), np.ones(3)), s)
+                w.write("wrench", wrench_stamped(s, role("wrench").frame_id, np.ones(3),
+                                                 np.ones(3)), s)
                 if tactile:
                     for side in ("tactile_left", "tactile_right"):
-                        w.write(side, image_32fc2(s, side, np.zeros((7, 9, 2))), s)
+                        w.write(side, image_32fc2(s, role(side).frame_id, np.zeros(
+                            modality("tactile").sample_shape)), s)  # (7, 9, 2) mm
         # a program's ground truth ("geometry"): not a person's pick, so not checked to lie
         # on the cloud (the cloud here is noise around the point)
         write_annotation(sidecar_path(path), ContactAnnotation(

@@ -48,6 +48,8 @@ from torch import nn
 from bench.common import machine, run_main, write_json
 from store import open_store
 from store.reader import FrameArrays, Store
+from store.schema import OBJECT_SETS
+from unic.model import PAPER_MODALITIES
 
 SUBSETS: tuple[tuple[str, ...], ...] = (
     ("wrench",), ("rotation", "wrench"), ("tactile",), ("wrench", "tactile"),
@@ -261,14 +263,14 @@ def splits(store: Store, frames: FrameArrays, rows: np.ndarray) -> tuple[np.ndar
     split = np.array([ep[e]["split"] for e in frames.episode_id[rows]])
     objects = np.array([ep[e]["object_set"] for e in frames.episode_id[rows]])
     train = np.flatnonzero(split == "train")
-    held = {o: np.flatnonzero((split == "val") & (objects == o)) for o in ("seen", "unseen")}
+    held = {o: np.flatnonzero((split == "val") & (objects == o)) for o in OBJECT_SETS}
     return train, held
 
 
 def information(store: Store, epochs: int, seed: int, dropout: float = 0.0) -> dict:
     """Every row of the diagnostic as a JSON-ready mapping."""
     frames = store.frames()
-    available = [n for n in ("points", "rotation", "wrench", "tactile") if n in frames.values]
+    available = [n for n in PAPER_MODALITIES if n in frames.values]
     task = contact_task(frames)
     train, held = splits(store, frames, task.rows)
     complete = {n: frames.present[n][task.rows] for n in available}

@@ -23,6 +23,7 @@ import torch
 from bench.common import SAMPLE_SEED, machine, run_main, sample_frames, write_figures
 from evaluate.runner import find_runs, open_runs_store
 from store.errors import DataError
+from store.schema import OBJECT_SETS
 from unic.checkpoint import build_model, read_checkpoint
 from unic.data import FrameSet, load_frames
 from unic.model import UNIC
@@ -44,7 +45,7 @@ def table(runs: Path, n_frames: int) -> pl.DataFrame:
     train = sample_frames(load_frames(store, "train", labels), n_frames)
     val = load_validation(store, labels)
     sets = [("train", "seen", train)] + [
-        ("val", o, val.select(np.flatnonzero(val.objects == o))) for o in ("seen", "unseen")]
+        ("val", o, val.select(np.flatnonzero(val.objects == o))) for o in OBJECT_SETS]
     rows = []
     for run in found:
         model = build_model(read_checkpoint(run.folder))

@@ -31,14 +31,18 @@ from bench.common import machine, run_main, runs_of_seed, write_figures
 from evaluate.runner import open_runs_store
 from store.schema import CONDITIONS, OBJECT_SETS
 from unic.checkpoint import build_model, read_checkpoint
+from unic.metrics import chamfer_halves
 from unic.validate import load_validation, predict
 
 
 def halves(points: torch.Tensor, pred: torch.Tensor, true: torch.Tensor) -> tuple[float, float]:
-    """Accuracy and completeness (mm) of one frame's predicted points ``pred`` (M,) bool
-    against its true ones ``true`` (M,) bool, both among ``points`` (M, 3) m."""
-    d = torch.cdist(points[pred].double(), points[true].double())  # (P, G)
-    return 1000.0 * d.amin(1).mean().item(), 1000.0 * d.amin(0).mean().item()
+    """Accuracy and completeness (mm, :func:`unic.metrics.chamfer_halves`: the metric's own
+    halves) of one frame's predicted points ``pred`` (M,) bool against its true ones ``true``
+    (M,) bool, both among ``points`` (M, 3) m."""
+    a, b = points[pred][None], points[true][None]  # (1, P, 3), (1, G, 3)
+    accuracy, completeness = chamfer_halves(a, torch.ones(a.shape[:2], dtype=torch.bool),
+                                            b, torch.ones(b.shape[:2], dtype=torch.bool))
+    return 1000.0 * accuracy.item(), 1000.0 * completeness.item()
 
 
 def patch_rows(runs: Path, seed: int) -> list[dict[str, object]]:

@@ -10,15 +10,18 @@ import torch
 
 from unic.heads import RegressionHead, SamplingHead
 from unic.labels import LabelConfig, affordance_labels, patch_targets
-from unic.metrics import FUNCTIONS, chamfer_and_point, mean_metrics, scores
+from unic.metrics import FUNCTIONS, chamfer_and_point, chamfer_halves, mean_metrics, scores
 from unic.model import ModelConfig
+
+
+def brute_one_way(x: np.ndarray, y: np.ndarray) -> float:
+    """Mean distance of the points of ``x`` to their nearest point of ``y``, by plain loops."""
+    return sum(min(math.dist(p, q) for q in y) for p in x) / len(x)
 
 
 def brute_chamfer(a: np.ndarray, b: np.ndarray) -> float:
     """Mean nearest-neighbour distance, both directions averaged, by plain loops."""
-    def one_way(x, y):
-        return sum(min(math.dist(p, q) for q in y) for p in x) / len(x)
-    return 0.5 * (one_way(a, b) + one_way(b, a))
+    return 0.5 * (brute_one_way(a, b) + brute_one_way(b, a))
 
 
 def ragged(contacts: list[np.ndarray]) -> tuple[torch.Tensor, torch.Tensor]:
@@ -88,6 +91,27 @@ def test_chamfer_and_point_match_brute_force_with_masks(seed):
         assert c[i].item() == pytest.approx(brute_chamfer(a[i][ma[i]], b[i][mb[i]]), rel=1e-5)
         d = np.linalg.norm(a[i][ma[i]].mean(0) - b[i][mb[i]].mean(0))
         assert p[i].item() == pytest.approx(d, rel=1e-5)
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_chamfer_halves_are_the_directed_means_exactly_even_far_from_the_origin(seed):
+    """Accuracy (predicted to true) and completeness (true to predicted) against plain loops, to
+    float64 rounding 1 km from the origin, where the matrix-product form of the distances
+    (cdist's default beyond 25 points) errs by parts in a million on these millimetres; the
+    Chamfer distance is their mean, bit for bit."""
+    rng = np.random.default_rng(seed)
+    a, b = 1000 + rng.uniform(0, 0.01, (2, 40, 3)), 1000 + rng.uniform(0, 0.01, (2, 30, 3))
+    ma, mb = rng.random((2, 40)) < 0.8, rng.random((2, 30)) < 0.9
+    ma[:, 0] = mb[:, 0] = True
+    inputs = (torch.as_tensor(a), torch.as_tensor(ma), torch.as_tensor(b), torch.as_tensor(mb))
+    accuracy, completeness = chamfer_halves(*inputs)  # (2,), (2,) float64
+    for i in range(2):
+        assert accuracy[i].item() == pytest.approx(brute_one_way(a[i][ma[i]], b[i][mb[i]]),
+                                                   rel=1e-9)
+        assert completeness[i].item() == pytest.approx(brute_one_way(b[i][mb[i]], a[i][ma[i]]),
+                                                       rel=1e-9)
+    chamfer, _ = chamfer_and_point(*inputs)
+    assert torch.equal(chamfer, (0.5 * (accuracy + completeness)).float())
 
 
 def test_score_maps_per_frame_rules():

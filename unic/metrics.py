@@ -34,8 +34,8 @@ from torch import Tensor
 
 from store.schema import METRIC_NAMES
 
-__all__ = ["FUNCTIONS", "FrameScores", "chamfer_and_point", "contact_scores", "mean_metrics",
-           "scores"]
+__all__ = ["FUNCTIONS", "FrameScores", "chamfer_and_point", "chamfer_halves", "contact_scores",
+           "mean_metrics", "scores"]
 
 _CHUNK = 64  # frames per distance block: _CHUNK * P * G floats
 
@@ -97,19 +97,35 @@ def _gather(points: Tensor, mask: Tensor) -> tuple[Tensor, Tensor]:
     return torch.gather(points, 1, order[..., None].expand(-1, -1, 3)), torch.gather(mask, 1, order)
 
 
+def chamfer_halves(pred: Tensor, pred_mask: Tensor, true: Tensor,
+                   true_mask: Tensor) -> tuple[Tensor, Tensor]:
+    """The two directed halves of the Chamfer distance (both (B,), float64, input units):
+    *accuracy*, the mean distance of the valid predicted points to their nearest valid true
+    point, and *completeness*, that of the valid true points to their nearest predicted one.
+
+    ``pred`` (B, P, 3) with validity ``pred_mask`` (B, P) and ``true`` (B, G, 3) with
+    ``true_mask`` (B, G); each set must hold at least one valid point. Distances are exact
+    per-coordinate differences in float64 (not ``cdist``'s matrix-product form, whose
+    rounding grows with the coordinates' size). The Chamfer distance is their mean.
+    """
+    d = torch.cdist(pred.double(), true.double(), compute_mode="donot_use_mm_for_euclid_dist")
+    to_true = d.masked_fill(~true_mask[:, None, :], torch.inf).amin(2)  # (B, P)
+    to_pred = d.masked_fill(~pred_mask[:, :, None], torch.inf).amin(1)  # (B, G)
+    return (to_true.where(pred_mask, 0.0).sum(1) / pred_mask.sum(1),
+            to_pred.where(true_mask, 0.0).sum(1) / true_mask.sum(1))
+
+
 def chamfer_and_point(pred: Tensor, pred_mask: Tensor, true: Tensor,
                       true_mask: Tensor) -> tuple[Tensor, Tensor]:
     """Chamfer distance and distance of the means (both (B,), input units) of two point sets.
 
     ``pred`` (B, P, 3) with validity ``pred_mask`` (B, P) and ``true`` (B, G, 3) with
-    ``true_mask`` (B, G); each set must hold at least one valid point.
+    ``true_mask`` (B, G); each set must hold at least one valid point. The Chamfer distance
+    is the mean of :func:`chamfer_halves`.
     """
-    d = torch.cdist(pred.double(), true.double(), compute_mode="donot_use_mm_for_euclid_dist")
-    to_true = d.masked_fill(~true_mask[:, None, :], torch.inf).amin(2)  # (B, P)
-    to_pred = d.masked_fill(~pred_mask[:, :, None], torch.inf).amin(1)  # (B, G)
+    accuracy, completeness = chamfer_halves(pred, pred_mask, true, true_mask)  # (B,), (B,)
+    chamfer = 0.5 * (accuracy + completeness)
     n_pred, n_true = pred_mask.sum(1), true_mask.sum(1)  # (B,), (B,)
-    chamfer = 0.5 * (to_true.where(pred_mask, 0.0).sum(1) / n_pred
-                     + to_pred.where(true_mask, 0.0).sum(1) / n_true)
     mean_pred = (pred.double() * pred_mask[..., None]).sum(1) / n_pred[:, None]  # (B, 3)
     mean_true = (true.double() * true_mask[..., None]).sum(1) / n_true[:, None]  # (B, 3)
     return chamfer.float(), (mean_pred - mean_true).norm(dim=1).float()

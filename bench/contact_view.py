@@ -58,6 +58,7 @@ def contact_view(store: Path) -> dict:
 
 
 def main() -> None:
+    """Command line: print (and with --json write) each store's figures."""
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("stores", nargs="+", type=Path)
     p.add_argument("--json", help="write the figures to this file")

@@ -82,6 +82,7 @@ def footprints(preset: str, episodes: int, seed: int) -> dict:
 
 
 def main() -> None:
+    """Command line: print (and with --json write) the footprint figures."""
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--preset", default="bench")
     p.add_argument("--episodes", type=int, default=300)

@@ -112,6 +112,8 @@ def make_sources(work: Path, rig: Path | None = None) -> dict[str, Path]:
 
 
 def sidecar(recording: Path) -> Path:
+    """The annotation sidecar beside ``recording`` (``record.annotation.sidecar_path``: an
+    MCAP file's or a rosbag2 folder's)."""
     from record.annotation import sidecar_path
 
     return sidecar_path(recording)

@@ -59,6 +59,7 @@ def gap(runs: Path, n_frames: int, seed: int) -> pl.DataFrame:
 
 
 def main() -> None:
+    """Command line: print (and with --json write) the train and validation metrics."""
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("runs", type=Path)
     p.add_argument("--frames", type=int, default=1500, help="train frames to score")

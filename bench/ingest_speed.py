@@ -223,6 +223,7 @@ def session(args: argparse.Namespace, tmp: Path, figures: dict[str, Any]) -> Non
 
 
 def main() -> None:
+    """Command line: record if needed, measure, print (and with --json write) the figures."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--preset", default="tiny", help="rig preset to record if no --data")
     parser.add_argument("--data", type=Path, help="recorded folder (recorded into if empty)")

@@ -79,6 +79,7 @@ def estimator(run: str | None, backend: str | None) -> ContactEstimator:
 
 
 def main() -> None:
+    """Command line: record or take the episodes, replay them live and print the latencies."""
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--recording", type=Path, help="folder of .mcap episodes (default: record)")
     p.add_argument("--run", help="a trained run folder or checkpoint (default: random weights)")

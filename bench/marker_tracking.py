@@ -102,6 +102,7 @@ def _reference_px(grey: np.ndarray, gel: GelImageConfig) -> np.ndarray:
 
 
 def main() -> None:
+    """Command line: track each encoding's pictures, print (and with --json write) the errors."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--episodes", type=int, default=20)
     parser.add_argument("--seed", type=int, default=0)

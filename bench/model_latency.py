@@ -95,6 +95,9 @@ class ConcatHead(SamplingHead):
     """The head's first layer on the broadcast concatenation, for comparison only."""
 
     def forward(self, g: torch.Tensor, xyz: torch.Tensor, norm: Normalize) -> torch.Tensor:
+        """The affordance (B, M) in [-1, 1] of the points ``xyz`` (B, M, 3) from the global
+        feature ``g`` (B, D), as :class:`SamplingHead` computes it, but with its first layer
+        applied to ``g`` repeated beside every point (``norm`` unused)."""
         weight = torch.cat([self.global_in.weight, self.point_in.weight], 1)  # (H, D + 3)
         x = torch.cat([g[:, None].expand(-1, xyz.shape[1], -1), xyz], -1)  # (B, M, D + 3)
         h = F.linear(x, weight, self.global_in.bias)  # (B, M, H)
@@ -118,6 +121,25 @@ def mean_ms(fn: Callable[[], object], passes: int, warmup: int = 20,
 
 def variants(model: UNIC, removed: tuple[str, ...], compile_: bool
              ) -> dict[str, Callable[[], object]]:
+    """Name -> one batch-1 forward pass of ``model`` (a call each) on one random frame without
+    the modalities ``removed``:
+
+    - ``eager``: the model's forward under ``torch.no_grad``, every encoder run and the
+      removed modalities masked (the reference);
+    - ``inference_mode``: the same under ``torch.inference_mode``;
+    - ``skip``: ``unic.infer.Skipping``, the removed modalities' encoders not run;
+    - ``concat_head``: the model with :class:`ConcatHead`, the head's first layer on the
+      broadcast concatenation (the equal form the split layer replaced, docs/model.md);
+    - ``trace``, ``onnxruntime``, ``onnxruntime_2t``: the inference API's forward passes of
+      the TorchScript backend and of ONNX Runtime on one and two threads;
+    - ``estimator``: ``ContactEstimator.predict`` of the ONNX backend (the API's default on
+      the CPU) on the frame's arrays, from NumPy in to the map out;
+    - ``compile`` (with ``compile_``): ``torch.compile`` of ``skip``.
+
+    Every variant but ``inference_mode`` and ``estimator`` is checked once against
+    ``eager``'s map: an ``AssertionError`` where it differs by 1e-5 or more anywhere (a faster
+    variant must compute the same map).
+    """
     shapes = {**SHAPES, **model.shapes}
     x = {k: v for k, v in frame(shapes=shapes).items() if k in model.cfg.modalities}
     present = {k: torch.full((1,), k not in removed) for k in x}
@@ -219,6 +241,7 @@ def train_speed(cfg: ModelConfig, batch: int, steps: int, rounds: int = 3) -> fl
 
 
 def main() -> None:
+    """Command line: time every variant and condition, training and sizes; print the figures."""
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--passes", type=int, default=100)

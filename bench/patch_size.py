@@ -83,6 +83,7 @@ def patch_rows(runs: Path, seed: int) -> list[dict[str, object]]:
 
 
 def main() -> None:
+    """Command line: print (and with --json write) the patch sizes and Chamfer halves."""
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("runs", type=Path, nargs="+")
     p.add_argument("--seed", type=int, default=0, help="which seed's runs")

@@ -42,6 +42,7 @@ def stage_split(preset: str, episodes: int = 6) -> tuple[float, float]:
 
 
 def main() -> None:
+    """Command line: record each preset and print its speed and size."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--presets", nargs="+", default=["tiny", "demo"])
     parser.add_argument("--workers", type=int, default=0)

@@ -124,6 +124,10 @@ class Regressor(nn.Module):
 
     def forward(self, flat: torch.Tensor, cloud: torch.Tensor | None,
                 tactile: torch.Tensor | None) -> torch.Tensor:
+        """The standardised target (B, out) from the standardised flat features ``flat``
+        (B, D), the cloud ``cloud`` (B, N, 3) and the gels' marker maps ``tactile``
+        (B, fingers, H, W, 2), each of the last two None when the network has no branch
+        for it."""
         parts = [flat]
         if self.pointnet is not None:
             parts.append(self.pointnet(cloud).amax(1))  # (B, 128)
@@ -321,6 +325,7 @@ def format_table(info: dict) -> str:
 
 
 def main() -> None:
+    """Command line: train the regressors, print (and with --json write) their errors."""
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("store", type=Path)
     p.add_argument("--epochs", type=int, default=80)

@@ -64,6 +64,7 @@ def table(runs: Path, n_frames: int) -> pl.DataFrame:
 
 
 def main() -> None:
+    """Command line: print (and with --json write) the readout errors per run and set."""
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("runs", type=Path)
     p.add_argument("--frames", type=int, default=1500, help="train frames to score")

@@ -39,9 +39,8 @@ def halves(points: torch.Tensor, pred: torch.Tensor, true: torch.Tensor) -> tupl
     """Accuracy and completeness (mm, :func:`unic.metrics.chamfer_halves`: the metric's own
     halves) of one frame's predicted points ``pred`` (M,) bool against its true ones ``true``
     (M,) bool, both among ``points`` (M, 3) m."""
-    a, b = points[pred][None], points[true][None]  # (1, P, 3), (1, G, 3)
-    accuracy, completeness = chamfer_halves(a, torch.ones(a.shape[:2], dtype=torch.bool),
-                                            b, torch.ones(b.shape[:2], dtype=torch.bool))
+    cloud = points[None]  # (1, M, 3): the masks pick each set's points
+    accuracy, completeness = chamfer_halves(cloud, pred[None], cloud, true[None])
     return 1000.0 * accuracy.item(), 1000.0 * completeness.item()
 
 

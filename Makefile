@@ -10,8 +10,8 @@ demo: setup
 lint: setup
 	.venv/bin/ruff check .
 
-test: setup lint
-	.venv/bin/python -m pytest -q
+test: setup lint  # one pytest-xdist worker per core (tests/conftest.py)
+	.venv/bin/python -m pytest -q -n auto
 
 bench: setup
 	.venv/bin/python -m bench.record_speed --presets tiny demo bench paper

@@ -2,9 +2,16 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import pytest
+
+# One torch thread per process. `make test` runs one pytest-xdist worker per core, and the
+# `unic` subprocesses that tests start inherit this; torch's default of one thread per core
+# in every one of them oversubscribed the cores (the suite took 12 min on 2 cores serially,
+# 7.5 min with two single-threaded workers). Set before any test module imports torch.
+os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 TINY_SEED = 7
 

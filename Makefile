@@ -10,7 +10,7 @@ demo: setup
 lint: setup
 	.venv/bin/ruff check .
 
-test: setup lint  # one pytest-xdist worker per core (tests/conftest.py)
+test: setup lint  # one pytest-xdist worker per core, one torch thread each (tests/conftest.py)
 	.venv/bin/python -m pytest -q -n auto
 
 bench: setup

@@ -9,8 +9,8 @@ import pytest
 
 # One torch thread per process. `make test` runs one pytest-xdist worker per core, and the
 # `unic` subprocesses that tests start inherit this; torch's default of one thread per core
-# in every one of them oversubscribed the cores (the suite took 12 min on 2 cores serially,
-# 7.5 min with two single-threaded workers). Set before any test module imports torch.
+# in each of them would oversubscribe the cores (on 2 cores: 12 min serially with the
+# default, 7.5 min with two single-threaded workers). Set before any test imports torch.
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 TINY_SEED = 7

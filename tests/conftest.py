@@ -7,11 +7,12 @@ from pathlib import Path
 
 import pytest
 
-# One torch thread per process. `make test` runs one pytest-xdist worker per core, and the
-# `unic` subprocesses that tests start inherit this; torch's default of one thread per core
-# in each of them would oversubscribe the cores (on 2 cores: 12 min serially with the
-# default, 7.5 min with two single-threaded workers). Set before any test imports torch.
-os.environ.setdefault("OMP_NUM_THREADS", "1")
+# One torch thread per process, the tests' and every subprocess they start (which inherit
+# it). `make test` runs one pytest-xdist worker per core; torch's default of one thread per
+# core in each process would oversubscribe the cores, and on a small machine shared with
+# other jobs its OpenMP threads spin against each other (on 2 cores: 12 min serially with
+# the default, 7.5 min with two single-threaded workers). Set before any test imports torch.
+os.environ["OMP_NUM_THREADS"] = "1"
 
 TINY_SEED = 7
 

@@ -260,7 +260,7 @@ def test_the_picker_window_writes_the_clicked_point(tiny_recording, tmp_path, di
     uv = uv[:, :2] / uv[:, 2:]  # (K, 2) pixels
     inside = (uv[:, 0] > 50) & (uv[:, 0] < 974) & (uv[:, 1] > 50) & (uv[:, 1] < 718)
     target = int(np.flatnonzero(inside)[np.argmin(cam[inside, 2])])  # nothing in front of it
-    env = {**os.environ, "DISPLAY": display, "OMP_NUM_THREADS": "1"}
+    env = {**os.environ, "DISPLAY": display}
     start = time.perf_counter()
     tool = subprocess.Popen(
         [sys.executable, "-m", "unic_platform", "annotate", str(mcap), *LABELS,

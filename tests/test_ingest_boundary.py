@@ -7,7 +7,6 @@ file with one line naming it; an unexpected exception (a bug) is one line too, c
 
 from __future__ import annotations
 
-import os
 import struct
 import subprocess
 import sys
@@ -131,9 +130,8 @@ def test_the_cli_logs_a_bug_s_traceback_to_the_file_only(synthetic_episode, tmp_
     synthetic_episode(data, "bad")
     store = tmp_path / "store"
     args = ["ingest", str(data), "--store", str(store), "--workers", "1"]
-    env = {**os.environ, "OMP_NUM_THREADS": "1"}
     done = subprocess.run([sys.executable, "-c", _BUGGY_CLI, *args], capture_output=True,
-                          text=True, timeout=120, env=env)
+                          text=True, timeout=120)
     assert done.returncode == EXIT_UNEXPECTED, done.stderr
     assert "Traceback" not in done.stderr + done.stdout
     assert f"error: {data / 'bad.mcap'}: unexpected ZeroDivisionError" in done.stderr
@@ -141,7 +139,7 @@ def test_the_cli_logs_a_bug_s_traceback_to_the_file_only(synthetic_episode, tmp_
     assert "Traceback" in text and "in buggy\nZeroDivisionError: division by zero" in text
     assert open_store(store).episodes["episode_id"].to_list() == ["good"]
     verbose = subprocess.run([sys.executable, "-c", _BUGGY_CLI, "--verbose", *args],
-                             capture_output=True, text=True, timeout=120, env=env)
+                             capture_output=True, text=True, timeout=120)
     assert "Traceback" in verbose.stderr  # --verbose shows it on the console too
 
 

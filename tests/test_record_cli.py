@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 import signal
 import subprocess
 import sys
@@ -17,12 +16,9 @@ from tests.conftest import TINY_SEED
 
 def unic(*args: str, timeout: float = 120, cwd: Path | None = None
          ) -> subprocess.CompletedProcess:
-    """``python -m unic_platform ARGS`` as a user runs it, with one torch thread per process
-    (on a small machine shared with other jobs, torch's OpenMP threads otherwise spin against
-    each other: the same commands ran 3 to 5 times slower)."""
+    """``python -m unic_platform ARGS`` as a user runs it (one torch thread: tests/conftest.py)."""
     return subprocess.run([sys.executable, "-m", "unic_platform", *args], capture_output=True,
-                          text=True, timeout=timeout, cwd=cwd,
-                          env={**os.environ, "OMP_NUM_THREADS": "1"})
+                          text=True, timeout=timeout, cwd=cwd)
 
 
 def assert_one_line_error(proc: subprocess.CompletedProcess, code: int, *words: str) -> None:

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import os
 import shutil
 import subprocess
 import sys
@@ -176,11 +175,10 @@ def test_a_method_keeps_the_keys_that_define_it_and_says_so(tiny_store, tmp_path
 
 
 def test_torchrun_two_processes(tiny_store, tmp_path):
-    env = {**os.environ, "OMP_NUM_THREADS": "1"}
     cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node",
            "2", "-m", "unic_platform", "train", "--store", str(tiny_store), "--out", str(tmp_path),
            "--method", "unic", "--preset", "tiny", "--debug", "--no-progress"]
-    done = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=120)
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stderr[-3000:]
     folder = run_dir(tmp_path, "unic", 0)
     loss = pl.read_parquet(folder / "loss.parquet")

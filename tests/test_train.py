@@ -259,7 +259,8 @@ def test_gel_augmentation_shifts_scales_and_noises_each_finger_alone():
     def run(**gels: float) -> torch.Tensor:
         batch = Batch({"points": points.clone(), "tactile": field.clone()}, {},
                       torch.zeros(8, 50), {})
-        augment(batch, head, AugmentConfig(rotation_deg=0, translation=0, **gels),
+        off = {"tactile_gain": 0.0, "tactile_shift": 0.0, "tactile_noise": 0.0}
+        augment(batch, head, AugmentConfig(rotation_deg=0, translation=0, **{**off, **gels}),
                 torch.Generator().manual_seed(1))
         assert torch.equal(batch.inputs["points"], points)  # the cloud stays where it was
         return batch.inputs["tactile"]

@@ -148,14 +148,15 @@ class AugmentConfig:
     lighting biases the marker centroids); ``tactile_shift`` the largest shift of the marker
     grid against the gel, in marker pitches (where the tracker's grid registers on the printed
     dots), applied by bilinear resampling; ``tactile_noise`` (mm) white noise per marker (a
-    tracker noisier than the rig's). None of them moves a contact. All zero: off.
+    tracker noisier than the rig's). None of them moves a contact. All zero: off. The defaults
+    are the recipe checks' strong setting, the tables' recipe (reports/benchmark).
     """
 
     rotation_deg: float = 15.0
     translation: float = 0.03
-    tactile_gain: float = 0.0
-    tactile_shift: float = 0.0
-    tactile_noise: float = 0.0
+    tactile_gain: float = 0.3
+    tactile_shift: float = 1.0
+    tactile_noise: float = 0.05
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.rotation_deg <= 180.0 or self.translation < 0:

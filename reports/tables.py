@@ -190,6 +190,11 @@ def _timing_rows(results: Results) -> list[tuple[str, str, int]]:
     return sorted(groups, key=lambda g: (order.get(g[0], len(order)), g[0], g[1], g[2]))
 
 
+def _threads(counts: list[int]) -> str:
+    """'1 thread', '2 threads', '1, 2 threads'."""
+    return ", ".join(str(n) for n in counts) + (" thread" if counts == [1] else " threads")
+
+
 def _timing_caption(results: Results) -> str:
     t = results.timing
 
@@ -198,8 +203,9 @@ def _timing_caption(results: Results) -> str:
 
     if t.is_empty():
         return "No timing data."
+    threads = _threads(sorted(set(t["threads"].to_list())))
     return (f"Mean ± std over {values('passes')} forward passes with {values('points')} "
-            f"points, in ms, on {values('device')} ({values('threads')} threads). {_LEGEND}")
+            f"points, in ms, on {values('device')} ({threads}). {_LEGEND}")
 
 
 def timing_table(results: Results) -> Table:
@@ -221,7 +227,7 @@ def timing_table(results: Results) -> Table:
             else:
                 std = row["std_ms"] if row["std_ms"] == row["std_ms"] else None
                 cells.append(Cell.value(row["mean_ms"], std, 2))
-        label = method_label(method) + (f" ({device}, {threads} threads)" if several else "")
+        label = method_label(method) + (f" ({device}, {_threads([threads])})" if several else "")
         rows.append((label, cells))
     missing, _ = _notes("V", rows, labels)
     if not rows:

@@ -149,6 +149,7 @@ def test_timing_table(tables: dict[str, Table]) -> None:
     timing = tables["V"]
     assert timing.columns == ("All", *(f"No {condition_label(c.name)}" for c in CONDITIONS[1:]))
     assert "cpu" in timing.caption and "100 forward passes" in timing.caption
+    assert "(2 threads)" in timing.caption
     assert timing.rows[0].cells[0].bold  # UNIC is the fastest in the sample
 
 
@@ -242,13 +243,15 @@ def test_comparisons(folder: Path) -> None:
 def test_unknown_method_and_several_devices(tmp_path: Path) -> None:
     folder = write_sample_results(tmp_path / "r", methods=("unic", "my_model"), seeds=(0, 1))
     timing = pl.read_parquet(folder / "timing.parquet")
-    pl.concat([timing, timing.with_columns(pl.lit("cuda:0").alias("device"))]).write_parquet(
+    one = pl.lit(1, dtype=timing["threads"].dtype).alias("threads")
+    pl.concat([timing, timing.with_columns(pl.lit("cuda:0").alias("device"), one)]).write_parquet(
         folder / "timing.parquet")
     report = build_report(load_results(folder), figure=False)
     by_key = {t.key: t for t in report.tables}
     assert [r.label for r in by_key["II"].rows] == ["UNIC", "my_model"]
     assert {r.label for r in by_key["V"].rows} >= {"UNIC (cpu, 2 threads)",
-                                                   "UNIC (cuda:0, 2 threads)"}
+                                                   "UNIC (cuda:0, 1 thread)"}
+    assert "(1, 2 threads)" in by_key["V"].caption
     md = render_markdown(report)
     assert r"| my\_model |" in md  # Markdown-escaped raw name
     assert render_latex(report) and render_html(report)

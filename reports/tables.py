@@ -198,14 +198,16 @@ def _threads(counts: list[int]) -> str:
 def _timing_caption(results: Results) -> str:
     t = results.timing
 
+    def distinct(col: str) -> list:
+        return sorted(set(t[col].to_list()))
+
     def values(col: str) -> str:
-        return ", ".join(str(v) for v in sorted(set(t[col].to_list())))
+        return ", ".join(str(v) for v in distinct(col))
 
     if t.is_empty():
         return "No timing data."
-    threads = _threads(sorted(set(t["threads"].to_list())))
     return (f"Mean ± std over {values('passes')} forward passes with {values('points')} "
-            f"points, in ms, on {values('device')} ({threads}). {_LEGEND}")
+            f"points, in ms, on {values('device')} ({_threads(distinct('threads'))}). {_LEGEND}")
 
 
 def timing_table(results: Results) -> Table:

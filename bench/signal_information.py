@@ -288,14 +288,14 @@ def information(store: Store, epochs: int, seed: int, dropout: float = 0.0) -> d
                      {k: v[keep[v]] for k, v in held.items()}, epochs, seed, dropout)
         rows.append({"target": f"{task.name} ({task.frame} frame)", "inputs": list(names),
                      **{f"{k}_mm": v for k, v in errors.items()}})
-    rows.append(_constant(task, train, held))
+    rows.append(constant_row(task, train, held))
     tcp = tcp_task(frames)
     if tcp is not None and "points" in available:
         t_train, t_held = splits(store, frames, tcp.rows)
         errors = fit(frames, ("points",), tcp, t_train, t_held, epochs, seed)
         rows.append({"target": f"{tcp.name} ({tcp.frame} frame)", "inputs": ["points"],
                      **{f"{k}_mm": v for k, v in errors.items()}})
-        rows.append(_constant(tcp, t_train, t_held))
+        rows.append(constant_row(tcp, t_train, t_held))
     return {"store": str(store.path), "version": store.version, "epochs": epochs, "seed": seed,
             "dropout": dropout,
             "frames": {"contact": len(task.rows), "train": len(train),
@@ -304,7 +304,7 @@ def information(store: Store, epochs: int, seed: int, dropout: float = 0.0) -> d
             "between_episode_share": {n: between_share(frames, n) for n in available}}
 
 
-def _constant(task: Task, train: np.ndarray, held: dict[str, np.ndarray]) -> dict:
+def constant_row(task: Task, train: np.ndarray, held: dict[str, np.ndarray]) -> dict:
     """The baseline row: the training mean as the prediction for every frame."""
     mean = task.target[train].mean(0)
     errors = {k: float(np.linalg.norm(task.target[v] - mean, axis=1).mean() * 1000)

@@ -7,9 +7,10 @@
 `bench` store. Two readings fit that: the grasp (how the object sits in the hand) holds little
 of the contact location beyond what rotation and wrench give, or it holds much that the gels do
 not show. A simulated store tells them apart, because its recording's manifest rebuilds every
-episode's grasp exactly (``record.sim.rig.build_world``, as the recorder built it; the store's
-episode seeds are checked against the plan's). With the same regressor, splits and early
-stopping as `bench.signal_information` (:func:`bench.signal_information.fit`):
+episode's grasp exactly (``record.sim.rig.build_world``, as the recorder built it; each store
+episode's seed, object and contact labels are checked against the rebuilt world). With the
+same regressor, splits and early stopping as `bench.signal_information`
+(:func:`bench.signal_information.fit`):
 
 - the contact point in the gripper frame from rotation + wrench, then with the gels, with the
   object's identity, with the true grasp pose (the object's rotation and position in the tool
@@ -78,16 +79,26 @@ def grasps(store: Store, recording: Path) -> dict[str, tuple[np.ndarray, np.ndar
     """Each store episode's grasp, ``episode_id -> (rot (3, 3), pos (3,) m)``: the object's
     pose in the tool frame, rebuilt from the recording's manifest."""
     path = recording / MANIFEST
-    manifest = json.loads(path.read_text())
-    cfg = merge(RigConfig(), manifest["config"], str(path))
-    plan = {s.episode_id: s for s in plan_episodes(cfg, manifest["seed"])}
+    try:
+        manifest = json.loads(path.read_text())
+        config, seed = manifest["config"], int(manifest["seed"])
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError, TypeError, KeyError,
+            ValueError):
+        raise DataError(f"{path}: not a readable recording manifest (config and seed)"
+                        ) from None
+    cfg = merge(RigConfig(), config, str(path))
+    plan = {s.episode_id: s for s in plan_episodes(cfg, seed)}
     out = {}
-    for row in store.episodes.select("episode_id", "seed").iter_rows(named=True):
+    for row in store.episodes.iter_rows(named=True):
         spec = plan.get(row["episode_id"])
-        if spec is None or spec.seed != row["seed"]:
-            raise DataError(f"{path}: its plan has no episode {row['episode_id']} of seed "
-                            f"{row['seed']}; the store was not ingested from this recording")
-        scenario, _ = build_world(spec, cfg, spec.frames / cfg.timing.rate_hz)
+        same = spec is not None and (spec.seed, spec.object) == (row["seed"], row["object"])
+        scenario = build_world(spec, cfg, spec.frames / cfg.timing.rate_hz)[0] if same else None
+        # the labels the recorder wrote must come out of the rebuilt world again
+        if scenario is None or (scenario.kind, scenario.surface_kind) != (
+                row["contact_kind"], row["contact_surface"]):
+            raise DataError(f"{path}: its plan does not rebuild episode {row['episode_id']} "
+                            f"(seed {row['seed']}, {row['object']}, {row['contact_kind']} "
+                            "contact); the store was not ingested from this recording")
         out[spec.episode_id] = (scenario.grasp.rot, scenario.grasp.pos)
     return out
 

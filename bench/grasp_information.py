@@ -31,24 +31,28 @@ real store has no exact grasp). Not a test: nothing is asserted.
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
-import time
 from pathlib import Path
 
 import numpy as np
-import torch
 from scipy.spatial.transform import Rotation
 
-from bench.common import machine, run_main, write_json
-from bench.signal_information import Task, constant_row, contact_task, fit, splits
+from bench.common import run_main
+from bench.signal_information import (
+    Task,
+    constant_row,
+    contact_task,
+    diagnostic_parser,
+    fit,
+    run_diagnostic,
+    splits,
+)
 from record.sim.config import RigConfig
 from record.sim.contact import support_region
 from record.sim.dataset import MANIFEST
 from record.sim.objects import grasped_object
 from record.sim.rig import build_world, plan_episodes
-from store import open_store
 from store.config import merge
 from store.errors import DataError
 from store.reader import FrameArrays, Store
@@ -199,27 +203,13 @@ def format_table(info: dict) -> str:
 def main() -> None:
     """Command line: rebuild the grasps, train the regressors, print (and with --json write)
     their errors."""
-    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("store", type=Path)
+    p = diagnostic_parser(__doc__)
     p.add_argument("--recording", type=Path,
                    help="the simulated recording the store was ingested from (default: the "
                         "folder of its first episode's MCAP file)")
-    p.add_argument("--epochs", type=int, default=80)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--threads", type=int, default=2)
-    p.add_argument("--json", type=Path, help="also write the figures here")
     args = p.parse_args()
-    torch.set_num_threads(args.threads)
-    print(machine())
-    tic = time.perf_counter()
-    store = open_store(args.store)
-    info = information(store, recording_of(store, args.recording), args.epochs, args.seed)
-    info["machine"], info["seconds"] = machine(), time.perf_counter() - tic
-    print(f"{info['store']} (version {info['version']}), {info['frames']}")
-    print(format_table(info))
-    print(f"{info['seconds']:.0f} s")
-    if args.json:
-        write_json(args.json, info)
+    run_diagnostic(args, lambda store: information(
+        store, recording_of(store, args.recording), args.epochs, args.seed), format_table)
 
 
 if __name__ == "__main__":

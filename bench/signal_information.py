@@ -36,7 +36,7 @@ from __future__ import annotations
 import argparse
 import copy
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -324,30 +324,45 @@ def format_table(info: dict) -> str:
     return "\n".join(lines) + f"\n\nShare of variance between episodes: {share}."
 
 
-def main() -> None:
-    """Command line: train the regressors, print (and with --json write) their errors."""
-    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+def diagnostic_parser(doc: str) -> argparse.ArgumentParser:
+    """The command line every regression diagnostic shares (described by the first line of
+    ``doc``): the store, the regressors' epochs, seed and threads, and ``--json``."""
+    p = argparse.ArgumentParser(description=doc.split("\n")[0])
     p.add_argument("store", type=Path)
     p.add_argument("--epochs", type=int, default=80)
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--dropout", type=float, default=0.0,
-                   help="drop each modality of a multi-modality subset with this probability "
-                        "per training frame (default 0: never)")
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--json", type=Path, help="also write the figures here")
-    args = p.parse_args()
+    return p
+
+
+def run_diagnostic(args: argparse.Namespace, compute: Callable[[Store], dict],
+                   table: Callable[[dict], str]) -> None:
+    """Run ``compute`` on the store of ``args`` (from :func:`diagnostic_parser`), timed, with
+    the machine; print its figures as ``table`` renders them, and write them to ``--json``."""
     torch.set_num_threads(args.threads)
     print(machine())
     tic = time.perf_counter()
-    if not 0.0 <= args.dropout < 1.0:
-        p.error(f"--dropout must lie in [0, 1), got {args.dropout}")
-    info = information(open_store(args.store), args.epochs, args.seed, args.dropout)
+    info = compute(open_store(args.store))
     info["machine"], info["seconds"] = machine(), time.perf_counter() - tic
     print(f"{info['store']} (version {info['version']}), {info['frames']}")
-    print(format_table(info))
+    print(table(info))
     print(f"{info['seconds']:.0f} s")
     if args.json:
         write_json(args.json, info)
+
+
+def main() -> None:
+    """Command line: train the regressors, print (and with --json write) their errors."""
+    p = diagnostic_parser(__doc__)
+    p.add_argument("--dropout", type=float, default=0.0,
+                   help="drop each modality of a multi-modality subset with this probability "
+                        "per training frame (default 0: never)")
+    args = p.parse_args()
+    if not 0.0 <= args.dropout < 1.0:
+        p.error(f"--dropout must lie in [0, 1), got {args.dropout}")
+    run_diagnostic(args, lambda store: information(store, args.epochs, args.seed, args.dropout),
+                   format_table)
 
 
 if __name__ == "__main__":

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import shutil
 import subprocess
 import sys
@@ -178,8 +179,10 @@ def test_torchrun_two_processes(tiny_store, tmp_path):
     cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node",
            "2", "-m", "unic_platform", "train", "--store", str(tiny_store), "--out", str(tmp_path),
            "--method", "unic", "--preset", "tiny", "--debug", "--no-progress"]
-    done = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
-    assert done.returncode == 0, done.stderr[-3000:]
+    env = {**os.environ, "PYTHONFAULTHANDLER": "1"}  # a rank that aborts prints its stacks
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=120, env=env)
+    # the ranks' own output comes first, torchrun's report of their exit codes after it
+    assert done.returncode == 0, f"{done.stderr[:3000]}\n...\n{done.stderr[-1500:]}"
     folder = run_dir(tmp_path, "unic", 0)
     loss = pl.read_parquet(folder / "loss.parquet")
     assert loss["epoch"].to_list() == [1, 2]

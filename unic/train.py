@@ -477,8 +477,14 @@ def train_runs(store: str | Path | Any, methods: Sequence[str], seeds: Sequence[
     deterministic = torch.are_deterministic_algorithms_enabled()
     torch.use_deterministic_algorithms(True, warn_only=True)
     try:
-        return _train_all(store, methods, seeds, out, config, resume, progress, on_epoch,
-                          world, device, allow_new_data)
+        results = _train_all(store, methods, seeds, out, config, resume, progress, on_epoch,
+                             world, device, allow_new_data)
+        # Rank 0 still writes the summaries when the others are done. A rank that tears its
+        # gloo group down and exits while a peer's group is alive can abort in C++
+        # ("terminate called without an active exception", reproduced on torch 2.13), so every
+        # rank waits until all are done. On a failure torchrun stops the others instead.
+        world.barrier()
+        return results
     finally:
         torch.use_deterministic_algorithms(deterministic)
         if dist.is_initialized():

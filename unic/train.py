@@ -481,8 +481,8 @@ def train_runs(store: str | Path | Any, methods: Sequence[str], seeds: Sequence[
                              world, device, allow_new_data)
         # Rank 0 still writes the summaries when the others are done. A rank that tears its
         # gloo group down and exits while a peer's group is alive can abort in C++
-        # ("terminate called without an active exception", reproduced on torch 2.13), so every
-        # rank waits until all are done. On a failure torchrun stops the others instead.
+        # ("terminate called without an active exception", torch 2.13: bench.torchrun_teardown),
+        # so every rank waits until all are done. On a failure torchrun stops the others.
         world.barrier()
         return results
     finally:

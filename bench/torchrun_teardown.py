@@ -2,6 +2,7 @@
 
     python -m bench.torchrun_teardown --runs 40             # rank 1 leaves while rank 0 works
     python -m bench.torchrun_teardown --runs 40 --barrier   # every rank waits, as train_runs does
+    python -m bench.torchrun_teardown --runs 40 --json teardown.json
 
 Each run is one ``torchrun --standalone --nproc-per-node 2`` job of this module's worker: a gloo
 process group, a small ``DistributedDataParallel`` model trained three steps, then rank 0 stays
@@ -20,10 +21,11 @@ import os
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
-from bench.common import machine, run_main
+from bench.common import machine, run_main, write_figures
 
 ABORT = "terminate called without an active exception"
 
@@ -64,6 +66,7 @@ def main() -> None:
     parser.add_argument("--barrier", action="store_true",
                         help="every rank waits at a barrier before tearing down")
     parser.add_argument("--seed", type=int, default=0, help="seed of the lags")
+    parser.add_argument("--json", type=Path, help="also write the counts here")
     parser.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.worker:
@@ -75,9 +78,12 @@ def main() -> None:
     for lag in lags:
         fail, abort = job(float(lag), args.barrier)
         failed, aborted = failed + fail, aborted + abort
+    seconds = time.perf_counter() - tic
     print(f"{args.runs} jobs, {'with' if args.barrier else 'without'} the final barrier, "
           f"lags 0-{args.lag} s (seed {args.seed}): {failed} failed, {aborted} with a rank "
-          f"that aborted ({time.perf_counter() - tic:.0f} s)")
+          f"that aborted ({seconds:.0f} s)")
+    if args.json:
+        write_figures(args.json, args, failed=failed, aborted=aborted, seconds=round(seconds, 1))
 
 
 if __name__ == "__main__":

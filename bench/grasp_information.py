@@ -44,9 +44,9 @@ from bench.signal_information import (
     constant_row,
     contact_task,
     diagnostic_parser,
-    fit,
     run_diagnostic,
     splits,
+    subset_row,
 )
 from record.sim.config import RigConfig
 from record.sim.contact import support_region
@@ -166,12 +166,7 @@ def information(store: Store, recording: Path, epochs: int, seed: int) -> dict:
     held |= {f"{k}_table": v[table[v]] for k, v in held.items()}
     rows = []
     for task, subsets in ((contact, CONTACT_ROWS), (position, POSITION_ROWS)):
-        for names in subsets:
-            keep = np.logical_and.reduce([frames.present[n][task.rows] for n in names])
-            errors = fit(frames, names, task, train[keep[train]],
-                         {k: v[keep[v]] for k, v in held.items()}, epochs, seed)
-            rows.append({"target": f"{task.name} ({task.frame} frame)", "inputs": list(names),
-                         **{f"{k}_mm": v for k, v in errors.items()}})
+        rows += [subset_row(frames, names, task, train, held, epochs, seed) for names in subsets]
         rows.append(constant_row(task, train, held))
     miss = np.linalg.norm(geometry - contact.target, axis=1) * 1e3  # (F,), NaN off the table
     rows.append({"target": "contact point (gripper frame)",

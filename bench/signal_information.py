@@ -277,24 +277,13 @@ def information(store: Store, epochs: int, seed: int, dropout: float = 0.0) -> d
     available = [n for n in PAPER_MODALITIES if n in frames.values]
     task = contact_task(frames)
     train, held = splits(store, frames, task.rows)
-    complete = {n: frames.present[n][task.rows] for n in available}
-    rows = []
-    for names in SUBSETS:
-        if not set(names) <= set(available):
-            continue
-        # only frames where every modality of the subset is present
-        keep = np.logical_and.reduce([complete[n] for n in names])
-        errors = fit(frames, names, task, train[keep[train]],
-                     {k: v[keep[v]] for k, v in held.items()}, epochs, seed, dropout)
-        rows.append({"target": f"{task.name} ({task.frame} frame)", "inputs": list(names),
-                     **{f"{k}_mm": v for k, v in errors.items()}})
+    rows = [subset_row(frames, names, task, train, held, epochs, seed, dropout)
+            for names in SUBSETS if set(names) <= set(available)]
     rows.append(constant_row(task, train, held))
     tcp = tcp_task(frames)
     if tcp is not None and "points" in available:
         t_train, t_held = splits(store, frames, tcp.rows)
-        errors = fit(frames, ("points",), tcp, t_train, t_held, epochs, seed)
-        rows.append({"target": f"{tcp.name} ({tcp.frame} frame)", "inputs": ["points"],
-                     **{f"{k}_mm": v for k, v in errors.items()}})
+        rows.append(subset_row(frames, ("points",), tcp, t_train, t_held, epochs, seed))
         rows.append(constant_row(tcp, t_train, t_held))
     return {"store": str(store.path), "version": store.version, "epochs": epochs, "seed": seed,
             "dropout": dropout,
@@ -302,6 +291,18 @@ def information(store: Store, epochs: int, seed: int, dropout: float = 0.0) -> d
                        **{f"held_out_{k}": len(v) for k, v in held.items()}},
             "target_frame": task.frame, "rows": rows,
             "between_episode_share": {n: between_share(frames, n) for n in available}}
+
+
+def subset_row(frames: FrameArrays, names: Sequence[str], task: Task, train: np.ndarray,
+               held: dict[str, np.ndarray], epochs: int, seed: int,
+               dropout: float = 0.0) -> dict:
+    """The row of one input subset: :func:`fit` on the frames of ``train`` and ``held`` where
+    every modality of ``names`` is present."""
+    keep = np.logical_and.reduce([frames.present[n][task.rows] for n in names])
+    errors = fit(frames, names, task, train[keep[train]],
+                 {k: v[keep[v]] for k, v in held.items()}, epochs, seed, dropout)
+    return {"target": f"{task.name} ({task.frame} frame)", "inputs": list(names),
+            **{f"{k}_mm": v for k, v in errors.items()}}
 
 
 def constant_row(task: Task, train: np.ndarray, held: dict[str, np.ndarray]) -> dict:

@@ -342,10 +342,11 @@ def run_diagnostic(args: argparse.Namespace, compute: Callable[[Store], dict],
     """Run ``compute`` on the store of ``args`` (from :func:`diagnostic_parser`), timed, with
     the machine; print its figures as ``table`` renders them, and write them to ``--json``."""
     torch.set_num_threads(args.threads)
-    print(machine())
+    host = machine()
+    print(host)
     tic = time.perf_counter()
     info = compute(open_store(args.store))
-    info["machine"], info["seconds"] = machine(), time.perf_counter() - tic
+    info["machine"], info["seconds"] = host, time.perf_counter() - tic
     print(f"{info['store']} (version {info['version']}), {info['frames']}")
     print(table(info))
     print(f"{info['seconds']:.0f} s")
